@@ -1,0 +1,30 @@
+# PermWeb: `make run` serves the built-in head at http://127.0.0.1:8000, `make test` runs every test.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test bench report install clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test,dist,browser]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/permweb serve
+
+# The whole suite, then the JIT-free pass of the kernels on small volumes.
+# pytest's exit code 5 (no tests collected) is a failure like any other non-zero code.
+test: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider
+	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -p no:cacheprovider -m nojit tests/renderer
+
+bench: $(STAMP)
+	$(PY) bench/bench_core.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -1,0 +1,309 @@
+"""Numba kernel of the fused volume-warp + composite stage (VWS + CS), in pull form.
+
+For each screen ray (sx, sy) the kernel walks the screen z-range where the ray meets the
+owned virtual box grown by the permutation margin, asks the inverse permutation which
+object voxel owns each screen voxel, and only if that voxel lies in the owned box [lo, hi)
+(the whole volume, or one brick) resamples at the exact reconstruction point and
+composites front to back.  That is the paper's push ("object voxel p sends to Perm(p)")
+read backwards: both assign exactly one screen voxel to each object voxel.
+
+The plain-numpy twin is :mod:`renderer._kernels.raycast_ref` (one z-slice at a time); the
+tests hold the two to 1e-5.
+
+Modes (``MODE_*``) and the accumulator channels of ``out[row, col, :]``:
+  OVER_PRE   data = premultiplied (r, g, b, a) per voxel -> out = (R, G, B, A) premultiplied
+  OVER_POST  data = scalar [, gx, gy, gz] -> LUT (+ shading) per sample -> out as above
+  MIP/MINIP  data = scalar -> out[0] = max/min, out[1] = sample count
+  AVERAGE    data = scalar -> out[0] = sum, out[1] = sample count
+``zfirst[row, col]`` is the first owned screen z of the ray (ZNONE if none), used to merge
+partial images in depth order.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+MODE_OVER_PRE = 0
+MODE_OVER_POST = 1
+MODE_MIP = 2
+MODE_MINIP = 3
+MODE_AVERAGE = 4
+
+FILTER_ZOH = 0
+FILTER_TRILINEAR = 1
+
+ZNONE = np.int32(2**31 - 1)
+
+
+@njit(inline="always")
+def _round(t):
+    return math.floor(t + 0.5)
+
+
+@njit(inline="always")
+def unpermute_point(table, o_s, o, sx, sy, sz):
+    """Inverse permutation of one screen voxel -> integer virtual object voxel (x, y, z)."""
+    p0 = sx - o_s[0]
+    p1 = sy - o_s[1]
+    p2 = sz - o_s[2]
+    for k in range(2, -1, -1):
+        u = int(table[k, 0])
+        v = int(table[k, 1])
+        a = table[k, 3]
+        b = table[k, 4]
+        # gather (pu, pv)
+        if u == 0:
+            pu = p0
+        elif u == 1:
+            pu = p1
+        else:
+            pu = p2
+        if v == 0:
+            pv = p0
+        elif v == 1:
+            pv = p1
+        else:
+            pv = p2
+        pu = pu - _round(a * pv)
+        pv = pv - _round(b * pu)
+        pu = pu - _round(a * pv)
+        if table[k, 2] != 0.0:
+            pu = -pu
+            pv = -pv
+        if u == 0:
+            p0 = pu
+        elif u == 1:
+            p1 = pu
+        else:
+            p2 = pu
+        if v == 0:
+            p0 = pv
+        elif v == 1:
+            p1 = pv
+        else:
+            p2 = pv
+    return p0 + o[0], p1 + o[1], p2 + o[2]
+
+
+@njit(inline="always")
+def _axis(x, n):
+    """Clamp-to-edge cell lookup: (i0, i1, frac) with i0 <= x <= i1 inside [0, n-1]."""
+    if x <= 0.0:
+        return 0, 0, 0.0
+    hi = n - 1
+    if x >= hi:
+        return hi, hi, 0.0
+    i0 = int(math.floor(x))
+    return i0, i0 + 1, x - i0
+
+
+@njit(inline="always")
+def _nearest(x, n):
+    i = int(math.floor(x + 0.5))
+    if i < 0:
+        return 0
+    if i > n - 1:
+        return n - 1
+    return i
+
+
+@njit(inline="always")
+def sample(data, px, py, pz, filt, ch, buf):
+    """Sample ``ch`` channels of data[z, y, x, :] at data index (px, py, pz) into buf."""
+    nz, ny, nx = data.shape[0], data.shape[1], data.shape[2]
+    if filt == FILTER_ZOH:
+        ix = _nearest(px, nx)
+        iy = _nearest(py, ny)
+        iz = _nearest(pz, nz)
+        for c in range(ch):
+            buf[c] = data[iz, iy, ix, c]
+        return
+    x0, x1, fx = _axis(px, nx)
+    y0, y1, fy = _axis(py, ny)
+    z0, z1, fz = _axis(pz, nz)
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    for c in range(ch):
+        c00 = data[z0, y0, x0, c] * gx + data[z0, y0, x1, c] * fx
+        c01 = data[z0, y1, x0, c] * gx + data[z0, y1, x1, c] * fx
+        c10 = data[z1, y0, x0, c] * gx + data[z1, y0, x1, c] * fx
+        c11 = data[z1, y1, x0, c] * gx + data[z1, y1, x1, c] * fx
+        buf[c] = (c00 * gy + c01 * fy) * gz + (c10 * gy + c11 * fy) * fz
+
+
+@njit(inline="always")
+def lut_lookup(lut, lut_lo, lut_scale, v, rgba):
+    """Piecewise-linear table lookup: lut[K, 4] holds (r, g, b, a) at K equally spaced values."""
+    k = lut.shape[0]
+    t = (v - lut_lo) * lut_scale
+    if not (t > 0.0):  # also catches NaN
+        t = 0.0
+    if t > k - 1:
+        t = k - 1.0
+    i = int(t)
+    if i >= k - 1:
+        i = k - 2 if k > 1 else 0
+    f = t - i
+    j = i + 1 if k > 1 else 0
+    for c in range(4):
+        rgba[c] = lut[i, c] * (1.0 - f) + lut[j, c] * f
+
+
+@njit(inline="always")
+def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
+    """Blinn-Phong headlight (two-sided): returns (diffuse+ambient factor, specular)."""
+    g2 = gx * gx + gy * gy + gz * gz
+    if g2 < 1e-20:
+        return ka + kd, 0.0
+    inv = 1.0 / math.sqrt(g2)
+    ndl = -(gx * lx + gy * ly + gz * lz) * inv  # N = -grad / |grad|
+    if ndl < 0.0:
+        ndl = -ndl
+    spec = 0.0
+    if ks > 0.0:
+        spec = ks * ndl**shininess
+    return ka + kd * ndl, spec
+
+
+@njit(parallel=True, cache=True)
+def warp_composite(
+    data,
+    table,
+    o,
+    o_s,
+    inv_affine,
+    virt_affine,
+    lo,
+    hi,
+    margin,
+    ns_z,
+    filt,
+    mode,
+    lut,
+    lut_lo,
+    lut_scale,
+    shading,
+    light,
+    ka,
+    kd,
+    ks,
+    shininess,
+    ert,
+    row0,
+    col0,
+    out,
+    zfirst,
+    counts,
+):
+    """Render the rays of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
+    y = row0 + r); see the module docstring.
+
+    counts[row, 0] += owned samples, counts[row, 1] += screen voxels visited.
+    """
+    rows, cols = out.shape[0], out.shape[1]
+    ch = data.shape[3]
+    d0 = virt_affine[0, 2]
+    d1 = virt_affine[1, 2]
+    d2 = virt_affine[2, 2]
+    for r in prange(rows):
+        sy = row0 + r
+        buf = np.zeros(4, dtype=np.float64)
+        rgba = np.zeros(4, dtype=np.float64)
+        n_owned = 0
+        n_visit = 0
+        for c in range(cols):
+            sx = col0 + c
+            # Clip the ray to the owned virtual box grown by the margin (slab method).
+            tmin = 0.0
+            tmax = ns_z - 1.0
+            for i in range(3):
+                q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
+                d = d0 if i == 0 else (d1 if i == 1 else d2)
+                blo = lo[i] - margin
+                bhi = hi[i] - 1 + margin
+                if abs(d) < 1e-12:
+                    if q0 < blo or q0 > bhi:
+                        tmin = 1.0
+                        tmax = 0.0
+                else:
+                    t1 = (blo - q0) / d
+                    t2 = (bhi - q0) / d
+                    if t1 > t2:
+                        t1, t2 = t2, t1
+                    if t1 > tmin:
+                        tmin = t1
+                    if t2 < tmax:
+                        tmax = t2
+            z_start = int(math.ceil(tmin))
+            z_end = int(math.floor(tmax))
+            acc0 = 0.0
+            acc1 = 0.0
+            acc2 = 0.0
+            acc3 = 0.0
+            if mode == MODE_MIP:
+                acc0 = -np.inf
+            elif mode == MODE_MINIP:
+                acc0 = np.inf
+            zf = ZNONE
+            for sz in range(z_start, z_end + 1):
+                n_visit += 1
+                qx, qy, qz = unpermute_point(table, o_s, o, sx, sy, sz)
+                if qx < lo[0] or qx >= hi[0] or qy < lo[1] or qy >= hi[1] or qz < lo[2] or qz >= hi[2]:
+                    continue
+                n_owned += 1
+                if zf == ZNONE:
+                    zf = sz
+                px = inv_affine[0, 0] * sx + inv_affine[0, 1] * sy + inv_affine[0, 2] * sz + inv_affine[0, 3]
+                py = inv_affine[1, 0] * sx + inv_affine[1, 1] * sy + inv_affine[1, 2] * sz + inv_affine[1, 3]
+                pz = inv_affine[2, 0] * sx + inv_affine[2, 1] * sy + inv_affine[2, 2] * sz + inv_affine[2, 3]
+                sample(data, px, py, pz, filt, ch, buf)
+                if mode == MODE_OVER_PRE:
+                    t = 1.0 - acc3
+                    acc0 += t * buf[0]
+                    acc1 += t * buf[1]
+                    acc2 += t * buf[2]
+                    acc3 += t * buf[3]
+                    if acc3 >= ert:
+                        break
+                elif mode == MODE_OVER_POST:
+                    lut_lookup(lut, lut_lo, lut_scale, buf[0], rgba)
+                    a = rgba[3]
+                    if a <= 0.0:
+                        continue
+                    cr = rgba[0]
+                    cg = rgba[1]
+                    cb = rgba[2]
+                    if shading:
+                        f, spec = shade_factor(buf[1], buf[2], buf[3], light[0], light[1], light[2], ka, kd, ks, shininess)
+                        cr = min(cr * f + spec, 1.0)
+                        cg = min(cg * f + spec, 1.0)
+                        cb = min(cb * f + spec, 1.0)
+                    t = (1.0 - acc3) * a
+                    acc0 += t * cr
+                    acc1 += t * cg
+                    acc2 += t * cb
+                    acc3 += t
+                    if acc3 >= ert:
+                        break
+                elif mode == MODE_MIP:
+                    if buf[0] > acc0:
+                        acc0 = buf[0]
+                    acc1 += 1.0
+                elif mode == MODE_MINIP:
+                    if buf[0] < acc0:
+                        acc0 = buf[0]
+                    acc1 += 1.0
+                else:
+                    acc0 += buf[0]
+                    acc1 += 1.0
+            out[r, c, 0] = acc0
+            out[r, c, 1] = acc1
+            out[r, c, 2] = acc2
+            out[r, c, 3] = acc3
+            zfirst[r, c] = zf
+        counts[r, 0] += n_owned
+        counts[r, 1] += n_visit

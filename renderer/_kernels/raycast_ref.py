@@ -1,0 +1,113 @@
+"""Plain-numpy twin of :func:`renderer._kernels.raycast.warp_composite`.
+
+Same signature and semantics, vectorised over one screen z-slice at a time and with no ray
+clipping (every slice of the screen box is tested for ownership), so it also checks that
+the kernel's clipping never drops an owned voxel.  Only ``counts[:, 0]`` (owned samples)
+is filled; the kernel's visit count has no twin here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .pps_ref import lut_lookup, shade_factor
+from .raycast import FILTER_ZOH, MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE, ZNONE
+
+
+def _round(t):
+    return np.floor(t + 0.5)
+
+
+def unpermute_points(table, o_s, o, s):
+    """s: float64 [..., 3] screen voxels -> integer virtual voxels (float64 [..., 3])."""
+    p = s - o_s
+    for k in range(2, -1, -1):
+        u, v, flip, a, b = table[k]
+        u, v = int(u), int(v)
+        pu, pv = p[..., u], p[..., v]
+        pu = pu - _round(a * pv)
+        pv = pv - _round(b * pu)
+        pu = pu - _round(a * pv)
+        if flip:
+            pu, pv = -pu, -pv
+        p = p.copy()
+        p[..., u], p[..., v] = pu, pv
+    return p + o
+
+
+def sample_points(data, p, filt):
+    """Clamp-to-edge zoh/trilinear of data[z, y, x, :] at data indices p [M, 3] (x, y, z)."""
+    shape = np.array(data.shape[2::-1])  # nx, ny, nz
+    d = data.astype(np.float64)
+    if filt == FILTER_ZOH:
+        i = np.clip(np.floor(p + 0.5).astype(np.int64), 0, shape - 1)
+        return d[i[:, 2], i[:, 1], i[:, 0]]
+    x = np.clip(p, 0.0, shape - 1.0)
+    i0 = np.floor(x).astype(np.int64)
+    i1 = np.minimum(i0 + 1, shape - 1)
+    f = x - i0
+    out = 0.0
+    for cz in (0, 1):
+        wz = f[:, 2] if cz else 1.0 - f[:, 2]
+        iz = i1[:, 2] if cz else i0[:, 2]
+        for cy in (0, 1):
+            wy = f[:, 1] if cy else 1.0 - f[:, 1]
+            iy = i1[:, 1] if cy else i0[:, 1]
+            for cx in (0, 1):
+                wx = f[:, 0] if cx else 1.0 - f[:, 0]
+                ix = i1[:, 0] if cx else i0[:, 0]
+                out = out + (wx * wy * wz)[:, None] * d[iz, iy, ix]
+    return out
+
+
+def warp_composite(data, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z, filt, mode,
+                   lut, lut_lo, lut_scale, shading, light, ka, kd, ks, shininess, ert, row0, col0, out, zfirst, counts):
+    rows, cols = out.shape[:2]
+    sy, sx = np.mgrid[row0:row0 + rows, col0:col0 + cols]
+    acc = np.zeros((rows, cols, 4))
+    if mode == MODE_MIP:
+        acc[..., 0] = -np.inf
+    elif mode == MODE_MINIP:
+        acc[..., 0] = np.inf
+    zf = np.full((rows, cols), ZNONE, dtype=np.int64)
+    done = np.zeros((rows, cols), dtype=bool)
+    owned_per_row = np.zeros(rows, dtype=np.int64)
+    for sz in range(int(ns_z)):
+        s = np.stack([sx, sy, np.full_like(sx, sz)], axis=-1).astype(np.float64)
+        q = unpermute_points(table, o_s, o, s)
+        own = ((q >= lo) & (q < hi)).all(-1)
+        own &= ~done
+        owned_per_row += own.sum(1)
+        if not own.any():
+            continue
+        zf[own & (zf == ZNONE)] = sz
+        p = s[own] @ inv_affine[:, :3].T + inv_affine[:, 3]
+        v = sample_points(data, p, filt)
+        a = acc[own]
+        if mode == MODE_OVER_PRE:
+            t = (1.0 - a[:, 3])[:, None]
+            a += t * v[:, :4]
+        elif mode == MODE_OVER_POST:
+            rgba = lut_lookup(lut, lut_lo, lut_scale, v[:, 0])
+            rgb = rgba[:, :3]
+            if shading:
+                f, spec = shade_factor(v[:, 1:4], light, ka, kd, ks, shininess)
+                rgb = np.minimum(rgb * f[:, None] + spec[:, None], 1.0)
+            t = (1.0 - a[:, 3]) * np.where(rgba[:, 3] > 0.0, rgba[:, 3], 0.0)
+            a[:, :3] += t[:, None] * rgb
+            a[:, 3] += t
+        elif mode == MODE_MIP:
+            a[:, 0] = np.maximum(a[:, 0], v[:, 0])
+            a[:, 1] += 1.0
+        elif mode == MODE_MINIP:
+            a[:, 0] = np.minimum(a[:, 0], v[:, 0])
+            a[:, 1] += 1.0
+        else:
+            a[:, 0] += v[:, 0]
+            a[:, 1] += 1.0
+        acc[own] = a
+        if mode in (MODE_OVER_PRE, MODE_OVER_POST):
+            done |= own & (acc[..., 3] >= ert)
+    out[...] = acc
+    zfirst[...] = zf
+    counts[:, 0] += owned_per_row

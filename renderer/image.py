@@ -1,0 +1,68 @@
+"""Image output: float RGBA render -> 8-bit picture -> PNG / GIF bytes (Pillow), or .npy.
+
+Renders are premultiplied RGBA; shown over black their RGB is the picture.  Grey renders
+(every pixel r == g == b) become 8-bit greyscale, and their GIF uses an exact 256-grey
+palette, so no grey level is lost; colour GIFs use Pillow's adaptive (median cut) palette.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from PIL import Image
+
+FORMATS = ("png", "gif", "npy")
+MAX_SIZE = 2048
+
+
+def to_uint8(rgba: np.ndarray, grey: bool | None = None) -> np.ndarray:
+    """[rows, cols, 4] float in [0, 1] -> uint8 [rows, cols] (grey) or [rows, cols, 3]."""
+    rgb = np.clip(rgba[..., :3], 0.0, 1.0)
+    if grey is None:
+        grey = bool(np.all(rgb[..., 0] == rgb[..., 1]) and np.all(rgb[..., 1] == rgb[..., 2]))
+    u8 = np.rint(rgb * 255.0).astype(np.uint8)
+    return u8[..., 0] if grey else u8
+
+
+def to_pil(rgba: np.ndarray, size: int | None = None, grey: bool | None = None) -> Image.Image:
+    """The picture, optionally scaled so its longer side is ``size`` pixels (Lanczos)."""
+    img = Image.fromarray(to_uint8(rgba, grey))
+    if size is not None:
+        if not (isinstance(size, int) and 16 <= size <= MAX_SIZE):
+            raise ValueError(f"size must be an integer in [16, {MAX_SIZE}], got {size!r}")
+        w, h = img.size
+        scale = size / max(w, h)
+        img = img.resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.LANCZOS)
+    return img
+
+
+_GREY_PALETTE = [v for g in range(256) for v in (g, g, g)]
+
+
+def encode(rgba: np.ndarray, fmt: str = "png", size: int | None = None, grey: bool | None = None) -> bytes:
+    """Encode a render as PNG, GIF or NPY (float32 RGBA, rows = screen y) bytes."""
+    if fmt not in FORMATS:
+        raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if fmt == "npy":
+        buf = io.BytesIO()
+        arr = rgba.astype(np.float32)
+        if size is not None:
+            raise ValueError("size applies to png and gif only; npy is the native render")
+        np.save(buf, arr)
+        return buf.getvalue()
+    img = to_pil(rgba, size, grey)
+    buf = io.BytesIO()
+    if fmt == "png":
+        img.save(buf, format="PNG", optimize=False, compress_level=6)
+    elif img.mode == "L":
+        p = Image.frombytes("P", img.size, img.tobytes())
+        p.putpalette(_GREY_PALETTE)
+        p.save(buf, format="GIF")
+    else:
+        img.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(buf, format="GIF")
+    return buf.getvalue()
+
+
+def media_type(fmt: str) -> str:
+    return {"png": "image/png", "gif": "image/gif", "npy": "application/octet-stream"}[fmt]

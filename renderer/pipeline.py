@@ -1,0 +1,282 @@
+"""render(): PPS -> VWS -> CS for one frame, running only the stages the scene calls for.
+
+Stage record (``RenderResult.stages``), in pipeline order:
+  gradient        only for composite mode with shading; cached per (volume, operator)
+  classify        composite + pre: the classified volume, cached per (volume, TF, step);
+                  composite + post: the lookup table only (voxels classified per sample);
+                  skipped for MIP / MinIP / average, which show the raw scalar
+  shade           composite + pre + shading: per frame (the headlight moves with the view);
+                  composite + post + shading: done per sample inside the warp; else skipped
+  warp_composite  the permutation warp with resampling and front-to-back compositing
+  finish          accumulators -> RGBA image
+Each record says ran / cached / skipped, the milliseconds, and why.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from . import classify as classify_stage
+from . import composite, shade as shade_stage
+from ._kernels.raycast import MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE
+from .gradient import GRADIENTS, gradient
+from .transfer import PRESETS, TransferFunction, preset
+from .view import Geometry, View, make_geometry
+from .volume import Volume
+from .warp import FILTERS, warp_composite
+
+CLASSIFICATIONS = ("pre", "post")
+MODE_CODES = {"mip": MODE_MIP, "minip": MODE_MINIP, "average": MODE_AVERAGE}
+
+#: Registries of the choice-valued parameters: the CLI, the API schema and the HTML form
+#: are generated from these, never typed twice.
+PARAM_CHOICES = {
+    "mode": composite.MODES,
+    "filter": tuple(FILTERS),
+    "classification": CLASSIFICATIONS,
+    "gradient": GRADIENTS,
+    "tf": PRESETS,
+}
+#: Numeric parameters: (minimum, maximum, minimum is exclusive).  Angles are any finite number.
+PARAM_RANGES = {
+    "ert": (0.0, 1.0, True),
+    "sampling": (0.25, 4.0, False),
+    "ka": (0.0, 1.0, False),
+    "kd": (0.0, 1.0, False),
+    "ks": (0.0, 1.0, False),
+    "shininess": (1.0, 256.0, False),
+}
+
+
+@dataclass(frozen=True)
+class RenderParams:
+    """Everything that selects an image.  Field names are the API's and the CLI's."""
+
+    rx: float = 0.0
+    ry: float = 0.0
+    rz: float = 0.0
+    mode: str = "composite"
+    filter: str = "trilinear"
+    classification: str = "pre"
+    tf: str | TransferFunction = "grey"
+    shading: bool = False
+    gradient: str = "central"
+    ka: float = 0.3
+    kd: float = 0.6
+    ks: float = 0.3
+    shininess: float = 20.0
+    ert: float = 1.0
+    sampling: float = 1.0
+
+    def __post_init__(self) -> None:
+        View(self.rx, self.ry, self.rz)  # validates the angles
+        _choice("mode", self.mode, composite.MODES)
+        _choice("filter", self.filter, tuple(FILTERS))
+        _choice("classification", self.classification, CLASSIFICATIONS)
+        _choice("gradient", self.gradient, GRADIENTS)
+        if isinstance(self.tf, str):
+            _choice("tf", self.tf, PRESETS)
+        elif not isinstance(self.tf, TransferFunction):
+            raise ValueError("tf must be a preset name or a TransferFunction")
+        if not (isinstance(self.ert, (int, float)) and 0.0 < self.ert <= 1.0):
+            raise ValueError(f"ert (early ray termination opacity) must be in (0, 1], got {self.ert!r}")
+        if not (isinstance(self.sampling, (int, float)) and math.isfinite(self.sampling) and 0.25 <= self.sampling <= 4.0):
+            raise ValueError(f"sampling must be in [0.25, 4], got {self.sampling!r}")
+        shade_stage.Lighting(self.ka, self.kd, self.ks, self.shininess)
+
+    @property
+    def view(self) -> View:
+        return View(self.rx, self.ry, self.rz)
+
+    @property
+    def lighting(self) -> shade_stage.Lighting:
+        return shade_stage.Lighting(self.ka, self.kd, self.ks, self.shininess)
+
+    def with_(self, **kw) -> "RenderParams":
+        return replace(self, **kw)
+
+
+def _choice(name: str, value, allowed) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(map(str, allowed))}, got {value!r}")
+
+
+@dataclass
+class Stage:
+    name: str
+    status: str  # "ran", "cached" or "skipped"
+    ms: float = 0.0
+    why: str = ""
+
+    @property
+    def ran(self) -> bool:
+        return self.status != "skipped"
+
+
+@dataclass
+class RenderResult:
+    image: np.ndarray  # float32 [rows, cols, 4], premultiplied RGBA, rows = screen y
+    stages: list[Stage]
+    geometry: Geometry
+    samples: int  # owned (resampled) screen voxels = object voxels of the virtual grid
+    visited: int  # screen voxels whose ownership was tested
+    grey: bool  # every pixel has r == g == b
+    ert: float
+    info: dict = field(default_factory=dict)
+
+    @property
+    def total_ms(self) -> float:
+        return sum(s.ms for s in self.stages)
+
+    def stage(self, name: str) -> Stage:
+        return next(s for s in self.stages if s.name == name)
+
+    def stages_header(self) -> str:
+        """Compact 'name=status' list for an HTTP header or a log line."""
+        return ", ".join(f"{s.name}={s.status}" for s in self.stages)
+
+    def summary(self) -> dict:
+        return {
+            "ms": round(self.total_ms, 3),
+            "stages": [asdict(s) for s in self.stages],
+            "samples": self.samples,
+            "visited": self.visited,
+            "ert": self.ert,
+            "image_shape": list(self.image.shape[:2]),
+            **self.info,
+        }
+
+
+class _Clock:
+    def __init__(self):
+        self.t = time.perf_counter()
+
+    def lap(self) -> float:
+        now = time.perf_counter()
+        ms, self.t = (now - self.t) * 1e3, now
+        return ms
+
+
+def resolve_tf(volume: Volume, tf) -> TransferFunction:
+    if isinstance(tf, TransferFunction):
+        return tf
+    st = volume.stats
+    return preset(tf, st["vmin"], st["vmax"], st)
+
+
+@dataclass
+class FramePlan:
+    """What one frame needs, after deciding which stages run (shared with bricked renders)."""
+
+    geom: Geometry
+    mode: int
+    filt: int
+    data4: np.ndarray
+    lut: np.ndarray | None
+    lut_lo: float
+    lut_scale: float
+    shading_in_warp: bool
+    light: np.ndarray
+    lighting: shade_stage.Lighting
+    ert: float
+    grey: bool
+    stages: list[Stage]
+
+
+def prepare(volume: Volume, params: RenderParams, backend: str = "numba") -> FramePlan:
+    """Run the PPS stages the scene calls for and return what the warp needs."""
+    clock = _Clock()
+    geom = make_geometry(volume.shape, params.view, volume.spacing, params.sampling)
+    step_ratio = 1.0 / params.sampling
+    stages: list[Stage] = []
+    composite_mode = params.mode == "composite"
+    needs_gradient = composite_mode and params.shading
+    lighting = params.lighting
+    light = shade_stage.headlight(geom.R)
+    lut, lut_lo, lut_scale = None, 0.0, 1.0
+    grey = True
+    clock.lap()
+
+    grad = None
+    if needs_gradient:
+        key = ("gradient", params.gradient)
+        grad = volume.cache.get(key)
+        status = "cached" if grad is not None else "ran"
+        if grad is None:
+            grad = volume.cache.put(key, gradient(volume.data, volume.spacing, params.gradient))
+        stages.append(Stage("gradient", status, clock.lap(), f"{params.gradient} differences (shading on)"))
+    else:
+        why = "shading off" if composite_mode else f"mode {params.mode} needs no gradient"
+        stages.append(Stage("gradient", "skipped", 0.0, why))
+
+    if not composite_mode:
+        stages.append(Stage("classify", "skipped", 0.0, f"mode {params.mode} shows the raw scalar"))
+        stages.append(Stage("shade", "skipped", 0.0, f"mode {params.mode} is unshaded"))
+        data4 = volume.data[..., None]
+        mode = MODE_CODES[params.mode]
+        ert = 1.0
+    else:
+        tf = resolve_tf(volume, params.tf)
+        grey = tf.is_grey
+        if params.classification == "pre":
+            classified, cached = classify_stage.classify(volume, tf, step_ratio, backend)
+            stages.append(Stage("classify", "cached" if cached else "ran", clock.lap(), f"pre-classification, tf {tf.name}"))
+            if params.shading:
+                data4 = shade_stage.shade(classified, grad, light, lighting, backend)
+                stages.append(Stage("shade", "ran", clock.lap(), "per voxel, headlight"))
+            else:
+                data4 = classified
+                stages.append(Stage("shade", "skipped", 0.0, "shading off"))
+            mode = MODE_OVER_PRE
+        else:
+            lut, lut_lo, lut_scale = classify_stage.table(volume, tf, step_ratio)
+            stages.append(Stage("classify", "ran", clock.lap(), f"post-classification table, tf {tf.name}; per sample in the warp"))
+            if params.shading:
+                key = ("scalar+gradient", params.gradient)
+                data4 = volume.cache.get(key)
+                if data4 is None:
+                    data4 = np.concatenate([volume.data.astype(np.float32)[..., None], grad], axis=-1)
+                    volume.cache.put(key, data4)
+                stages.append(Stage("shade", "ran", clock.lap(), "per sample inside the warp (post-classification)"))
+            else:
+                data4 = volume.data[..., None]
+                stages.append(Stage("shade", "skipped", 0.0, "shading off"))
+            mode = MODE_OVER_POST
+        ert = float(params.ert)
+    return FramePlan(
+        geom, mode, FILTERS[params.filter], data4, lut, lut_lo, lut_scale,
+        composite_mode and params.classification == "post" and params.shading,
+        light, lighting, ert, grey, stages,
+    )
+
+
+def render(volume: Volume, params: RenderParams | None = None, backend: str = "numba", **kw) -> RenderResult:
+    """Render one frame.  ``params`` fields may also be given as keywords.
+
+    Returns the float32 premultiplied RGBA image (rows = screen y, columns = screen x) and
+    the stage record.  ``backend="numpy"`` runs the plain-numpy twins of every kernel.
+    """
+    if params is None:
+        params = RenderParams(**kw)
+    elif kw:
+        params = replace(params, **kw)
+    if not isinstance(volume, Volume):
+        volume = Volume(np.asarray(volume))
+    plan = prepare(volume, params, backend)
+    clock = _Clock()
+    sub = warp_composite(
+        plan.data4, plan.geom, plan.mode, plan.filt, lut=plan.lut, lut_lo=plan.lut_lo,
+        lut_scale=plan.lut_scale, shading=plan.shading_in_warp, light=plan.light,
+        lighting=plan.lighting, ert=plan.ert, backend=backend,
+    )
+    stages = plan.stages
+    ert_note = f"early ray termination at alpha >= {plan.ert:g}" if plan.mode in (MODE_OVER_PRE, MODE_OVER_POST) else "no early termination"
+    stages.append(Stage("warp_composite", "ran", clock.lap(), f"{params.filter}, {sub.owned} samples, {ert_note}"))
+    st = volume.stats
+    image = composite.finish(sub, plan.geom.image_shape, plan.mode, st["vmin"], st["vmax"])
+    stages.append(Stage("finish", "ran", clock.lap(), "accumulators to RGBA"))
+    return RenderResult(image, stages, plan.geom, sub.owned, sub.visited, plan.grey, plan.ert)

@@ -1,0 +1,87 @@
+"""The in-memory volume: data ``[z, y, x]``, spacing, value statistics and per-volume caches.
+
+Accepted dtypes: any integer or floating dtype up to 64 bits (uint8, uint16, int16, float32,
+float64 are the tested ones).  NaN or infinite voxels are **rejected** with a ValueError
+naming how many there are: a renderer cannot guess what a missing measurement should look
+like, and silently mapping NaN to a colour would show tissue that is not there.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .view import check_shape, check_spacing
+
+PERCENTILES = (50, 75, 90, 98, 99)
+
+
+class LRU:
+    """A small thread-safe least-recently-used cache for derived volumes (gradient, classified)."""
+
+    def __init__(self, maxsize: int = 4):
+        self.maxsize = maxsize
+        self._d: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key):
+        with self._lock:
+            if key in self._d:
+                self._d.move_to_end(key)
+                return self._d[key]
+        return None
+
+    def put(self, key, value):
+        with self._lock:
+            self._d[key] = value
+            self._d.move_to_end(key)
+            while len(self._d) > self.maxsize:
+                self._d.popitem(last=False)
+        return value
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+
+@dataclass(eq=False)
+class Volume:
+    data: np.ndarray
+    spacing: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    name: str = "volume"
+    modality: str = "unknown"
+    cache: LRU = field(default_factory=LRU, repr=False)
+
+    def __post_init__(self) -> None:
+        a = self.data
+        if not isinstance(a, np.ndarray):
+            raise ValueError(f"volume data must be a numpy array, got {type(a).__name__}")
+        check_shape(a.shape)
+        if a.dtype.kind not in "uif" or a.dtype.itemsize > 8:
+            raise ValueError(f"volume dtype must be an integer or float type, got {a.dtype}")
+        if a.dtype.kind == "f":
+            bad = int(np.count_nonzero(~np.isfinite(a)))
+            if bad:
+                raise ValueError(f"volume contains {bad} NaN or infinite voxels; replace them before rendering")
+        if not a.flags.c_contiguous:
+            self.data = np.ascontiguousarray(a)
+        self.spacing = check_spacing(self.spacing)
+        self._stats: dict | None = None
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.data.shape)  # type: ignore[return-value]
+
+    @property
+    def stats(self) -> dict:
+        """vmin, vmax and percentiles p50..p99 of the voxel values (computed once)."""
+        if self._stats is None:
+            d = self.data
+            sub = d if d.size <= 2_000_000 else d.reshape(-1)[:: d.size // 2_000_000 + 1]
+            pct = np.percentile(sub, PERCENTILES)
+            st = {"vmin": float(d.min()), "vmax": float(d.max())}
+            st.update({f"p{p}": float(v) for p, v in zip(PERCENTILES, pct)})
+            self._stats = st
+        return self._stats

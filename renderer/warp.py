@@ -1,0 +1,96 @@
+"""VWS (+ CS along each ray): the permutation warp of one owned box into a subframe.
+
+The permutation decides *which* screen voxel each object voxel feeds; the sample is taken
+at that screen voxel's exact reconstruction point (see :mod:`renderer.view`).  Because the
+warp runs in pull form, each ray's samples are composited front to back in the same loop
+(the paper's Fig. 15 "VWS/CS(partial)"), so no screen volume is ever stored.
+
+A :class:`Subframe` is the partial image of one owned box (the whole volume or a brick):
+accumulators over a window of the screen plus the first owned screen z of each ray, which
+orders subframes per ray when they are merged (:mod:`renderer.composite`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._kernels import raycast, raycast_ref
+from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
+from .view import PERM_MARGIN, Geometry
+
+FILTERS = {"zoh": FILTER_ZOH, "trilinear": FILTER_TRILINEAR}
+
+
+@dataclass
+class Subframe:
+    """acc float32 [rows, cols, 4]; zfirst int32 [rows, cols]; window origin (row0, col0)."""
+
+    acc: np.ndarray
+    zfirst: np.ndarray
+    row0: int
+    col0: int
+    owned: int
+    visited: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.acc.shape[:2]
+
+
+def screen_window(geom: Geometry, lo, hi) -> tuple[int, int, int, int]:
+    """(row0, col0, rows, cols) of screen pixels that rays through the box [lo, hi) can touch."""
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64) - 1.0
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    s = (corners - geom.cv) @ geom.R.T + geom.c_s
+    m = PERM_MARGIN + 1
+    c0 = max(0, int(np.floor(s[:, 0].min())) - m)
+    c1 = min(int(geom.ns[0]), int(np.ceil(s[:, 0].max())) + m + 1)
+    r0 = max(0, int(np.floor(s[:, 1].min())) - m)
+    r1 = min(int(geom.ns[1]), int(np.ceil(s[:, 1].max())) + m + 1)
+    return r0, c0, max(0, r1 - r0), max(0, c1 - c0)
+
+
+def warp_composite(
+    data4: np.ndarray,
+    geom: Geometry,
+    mode: int,
+    filt: int,
+    lo=None,
+    hi=None,
+    lut=None,
+    lut_lo: float = 0.0,
+    lut_scale: float = 1.0,
+    shading: bool = False,
+    light=None,
+    lighting=None,
+    ert: float = 1.0,
+    window=None,
+    backend: str = "numba",
+) -> Subframe:
+    """Warp + composite the owned virtual box [lo, hi) (default: the whole volume).
+
+    data4: [nz, ny, nx, C] (C = 4 premultiplied RGBA for pre-classification; 1 scalar or
+    4 = scalar + gradient for post-classification and the projection modes).
+    """
+    lo = np.zeros(3, np.int64) if lo is None else np.asarray(lo, dtype=np.int64)
+    hi = geom.nv.astype(np.int64) if hi is None else np.asarray(hi, dtype=np.int64)
+    r0, c0, rows, cols = screen_window(geom, lo, hi) if window is None else window
+    acc = np.zeros((rows, cols, 4), dtype=np.float32)
+    zf = np.empty((rows, cols), dtype=np.int32)
+    counts = np.zeros((rows, 2), dtype=np.int64)
+    if lut is None:
+        lut = np.zeros((2, 4), dtype=np.float32)
+    light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
+    ka, kd, ks, sh = (0.0, 0.0, 0.0, 1.0) if lighting is None else (lighting.ka, lighting.kd, lighting.ks, lighting.shininess)
+    kern = raycast.warp_composite if backend == "numba" else raycast_ref.warp_composite
+    if rows and cols:
+        kern(
+            data4, geom.shear_table, geom.o.astype(np.float64), geom.o_s.astype(np.float64),
+            geom.inv_affine, geom.virt_affine, lo, hi, float(PERM_MARGIN), int(geom.ns[2]),
+            int(filt), int(mode), lut, float(lut_lo), float(lut_scale), bool(shading), light,
+            float(ka), float(kd), float(ks), float(sh), float(ert), int(r0), int(c0), acc, zf, counts,
+        )
+    return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()))
