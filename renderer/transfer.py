@@ -108,10 +108,55 @@ def _strictly_increasing(points, span: float):
     return tuple(out)
 
 
+#: Standard CT windows (centre, width) in Hounsfield units, as radiologists set them; use
+#: with :func:`window_ramp`.
+CT_WINDOWS = {
+    "brain": (40.0, 80.0),
+    "soft_tissue": (50.0, 400.0),
+    "lung": (-600.0, 1500.0),
+    "bone": (400.0, 1800.0),
+}
+
+# CT presets: fixed control points in Hounsfield units (air -1000, fat about -100, water 0,
+# soft tissue 20..80, cancellous bone 300..700, cortical bone > 1000).  Points outside the
+# volume's range are harmless: the map is constant beyond its ends.
+_CT_POINTS = {
+    "ct_bone": (
+        (100.0, 0.80, 0.60, 0.45, 0.0),
+        (250.0, 0.90, 0.78, 0.62, 0.15),
+        (500.0, 0.97, 0.92, 0.82, 0.55),
+        (1200.0, 1.00, 0.98, 0.95, 0.85),
+        (3000.0, 1.00, 1.00, 1.00, 0.90),
+    ),
+    # skin at the air/skin boundary, fat yellowish and faint, muscle red, bone bright
+    "ct_soft_tissue": (
+        (-600.0, 0.85, 0.62, 0.50, 0.0),
+        (-300.0, 0.90, 0.68, 0.55, 0.08),
+        (-100.0, 0.95, 0.80, 0.60, 0.10),
+        (20.0, 0.80, 0.35, 0.30, 0.12),
+        (80.0, 0.85, 0.40, 0.35, 0.20),
+        (300.0, 0.95, 0.92, 0.85, 0.35),
+        (1500.0, 1.00, 1.00, 1.00, 0.50),
+    ),
+    # a band over aerated lung: parenchyma faint, vessels and airway walls stronger; air
+    # and the chest wall (soft tissue and denser) transparent so the lungs can be seen
+    "ct_lung": (
+        (-950.0, 0.80, 0.55, 0.50, 0.0),
+        (-800.0, 0.85, 0.60, 0.55, 0.04),
+        (-600.0, 0.90, 0.50, 0.45, 0.15),
+        (-400.0, 0.95, 0.40, 0.35, 0.35),
+        (-250.0, 0.95, 0.45, 0.40, 0.20),
+        (-150.0, 0.90, 0.40, 0.40, 0.0),
+    ),
+}
+
+
 def preset(name: str, vmin: float, vmax: float, p: dict[str, float]) -> TransferFunction:
     """A named transfer function placed by the volume's range and percentiles ``p``.
 
-    ``p`` maps "p50", "p75", "p90", "p98", "p99" to data values.
+    ``p`` maps "p50", "p75", "p90", "p98", "p99" to data values.  The CT presets are in
+    Hounsfield units and ignore ``p``; the MRI and generic presets are placed by ``p``
+    (MRI intensities have no absolute scale).
     """
     if name == "grey":
         return ramp(p["p75"], p["p99"], 0.25, vmin, vmax, name="grey")
@@ -127,8 +172,85 @@ def preset(name: str, vmin: float, vmax: float, p: dict[str, float]) -> Transfer
             (vmax, 1.0, 1.0, 1.0, 0.6),
         )
         return TransferFunction(_strictly_increasing(pts, vmax - vmin), name="mri_head")
+    if name == "mri_brain":
+        # A band over mid-to-high intensities (brain parenchyma in T1), transparent below
+        # (background, CSF) and fading over the brightest voxels (scalp fat, vessels).
+        p75, p90, p98, p99 = p["p75"], p["p90"], p["p98"], p["p99"]
+        pts = (
+            (vmin, 0.0, 0.0, 0.0, 0.0),
+            (p75 + 0.5 * (p90 - p75), 0.80, 0.50, 0.45, 0.0),
+            (p90, 0.85, 0.55, 0.50, 0.10),
+            (p98, 0.95, 0.80, 0.75, 0.30),
+            (p99, 1.00, 0.90, 0.85, 0.30),
+            (p99 + 0.25 * (vmax - p99), 1.00, 0.95, 0.92, 0.04),
+            (vmax, 1.0, 1.0, 1.0, 0.04),
+        )
+        return TransferFunction(_strictly_increasing(pts, vmax - vmin), name="mri_brain")
+    if name == "generic":
+        # For data of unknown modality: a warm ramp from the 75th percentile up.
+        pts = (
+            (vmin, 0.0, 0.0, 0.0, 0.0),
+            (p["p75"], 0.60, 0.20, 0.10, 0.0),
+            (p["p90"], 0.90, 0.50, 0.20, 0.10),
+            (p["p99"], 1.00, 0.90, 0.60, 0.35),
+            (vmax, 1.0, 1.0, 1.0, 0.5),
+        )
+        return TransferFunction(_strictly_increasing(pts, vmax - vmin), name="generic")
+    if name in _CT_POINTS:
+        return TransferFunction(_CT_POINTS[name], name=name)
     raise KeyError(name)
 
 
 #: Preset names in the order they are offered.
-PRESETS = ("grey", "mri_head", "mip_like")
+PRESETS = ("grey", "mri_head", "mip_like", "mri_brain", "ct_bone", "ct_soft_tissue", "ct_lung", "generic")
+
+_BY_MODALITY = {
+    "CT": ("ct_bone", "ct_soft_tissue", "ct_lung", "grey", "mip_like"),
+    "MRI": ("mri_head", "mri_brain", "grey", "mip_like"),
+}
+_UNKNOWN = ("generic", "grey", "mip_like")
+
+
+def presets_for(modality: str | None) -> tuple[str, ...]:
+    """The presets that apply to a modality, the most specific first.
+
+    ``CT`` gets the Hounsfield presets, ``MRI`` (or ``MR``) the MRI ones, anything else
+    (``unknown``, ``phantom``, PET, ...) the percentile-placed generic ramp.  The grey ramp
+    and ``mip_like`` apply to every modality.
+    """
+    m = (modality or "").strip().upper()
+    if m == "MR":
+        m = "MRI"
+    return _BY_MODALITY.get(m, _UNKNOWN)
+
+
+def custom(points, name: str = "custom", max_points: int = 256) -> TransferFunction:
+    """A user's control points (e.g. from the API), validated with row-numbered messages.
+
+    Each row is (value, r, g, b, a): value a finite number in the data's units, strictly
+    increasing from row to row; r, g, b, a in [0, 1].
+    """
+    try:
+        rows = [list(r) for r in points]
+    except TypeError:
+        raise ValueError("transfer function points must be a list of (value, r, g, b, a) rows") from None
+    if not 1 <= len(rows) <= max_points:
+        raise ValueError(f"a transfer function needs 1 to {max_points} control points, got {len(rows)}")
+    out = []
+    for i, r in enumerate(rows):
+        if len(r) != 5:
+            raise ValueError(f"control point {i} must be (value, r, g, b, a), got {len(r)} numbers")
+        try:
+            v = [float(x) for x in r]
+        except (TypeError, ValueError):
+            raise ValueError(f"control point {i} must hold numbers, got {r!r}") from None
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError(f"control point {i} must hold finite numbers, got {r!r}")
+        if not all(0.0 <= x <= 1.0 for x in v[1:]):
+            raise ValueError(f"control point {i}: r, g, b, a must lie in [0, 1], got {v[1:]}")
+        if out and not v[0] > out[-1][0]:
+            raise ValueError(
+                f"control point {i}: positions must be strictly increasing, got {v[0]:g} after {out[-1][0]:g}"
+            )
+        out.append(tuple(v))
+    return TransferFunction(tuple(out), name=name)

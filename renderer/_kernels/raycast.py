@@ -40,52 +40,33 @@ ZNONE = np.int32(2**31 - 1)
 
 @njit(inline="always")
 def _round(t):
-    return math.floor(t + 0.5)
+    # np.floor stays in floating point (one roundsd); math.floor would return an int
+    return np.floor(t + 0.5)
+
+
+@njit(inline="always")
+def _unshear(pu, pv, a, b, flip):
+    """Undo one axis rotation's three rounded shears, then its 180-degree flip."""
+    pu = pu - _round(a * pv)
+    pv = pv - _round(b * pu)
+    pu = pu - _round(a * pv)
+    if flip:
+        return -pu, -pv
+    return pu, pv
 
 
 @njit(inline="always")
 def unpermute_point(table, o_s, o, sx, sy, sz):
-    """Inverse permutation of one screen voxel -> integer virtual object voxel (x, y, z)."""
-    p0 = sx - o_s[0]
-    p1 = sy - o_s[1]
-    p2 = sz - o_s[2]
-    for k in range(2, -1, -1):
-        u = int(table[k, 0])
-        v = int(table[k, 1])
-        a = table[k, 3]
-        b = table[k, 4]
-        # gather (pu, pv)
-        if u == 0:
-            pu = p0
-        elif u == 1:
-            pu = p1
-        else:
-            pu = p2
-        if v == 0:
-            pv = p0
-        elif v == 1:
-            pv = p1
-        else:
-            pv = p2
-        pu = pu - _round(a * pv)
-        pv = pv - _round(b * pu)
-        pu = pu - _round(a * pv)
-        if table[k, 2] != 0.0:
-            pu = -pu
-            pv = -pv
-        if u == 0:
-            p0 = pu
-        elif u == 1:
-            p1 = pu
-        else:
-            p2 = pu
-        if v == 0:
-            p0 = pv
-        elif v == 1:
-            p1 = pv
-        else:
-            p2 = pv
-    return p0 + o[0], p1 + o[1], p2 + o[2]
+    """Inverse permutation of one screen voxel -> integer virtual object voxel (x, y, z).
+
+    The forward map is Rx then Ry then Rz on the planes (y, z), (z, x), (x, y); the inverse
+    undoes z, then y, then x.  (The kernel inlines the same steps with the z-step hoisted
+    out of the ray loop: it only involves screen x and y.)
+    """
+    x, y = _unshear(sx - o_s[0], sy - o_s[1], table[2, 3], table[2, 4], table[2, 2] != 0.0)
+    z, x = _unshear(sz - o_s[2], x, table[1, 3], table[1, 4], table[1, 2] != 0.0)
+    y, z = _unshear(y, z, table[0, 3], table[0, 4], table[0, 2] != 0.0)
+    return x + o[0], y + o[1], z + o[2]
 
 
 @njit(inline="always")
@@ -96,43 +77,76 @@ def _axis(x, n):
     hi = n - 1
     if x >= hi:
         return hi, hi, 0.0
-    i0 = int(math.floor(x))
+    i0 = int(x)  # x > 0 here, so truncation is floor
     return i0, i0 + 1, x - i0
 
 
 @njit(inline="always")
 def _nearest(x, n):
-    i = int(math.floor(x + 0.5))
-    if i < 0:
+    if x <= 0.0:
         return 0
+    i = int(x + 0.5)  # x + 0.5 > 0, so truncation is floor
     if i > n - 1:
         return n - 1
     return i
 
 
 @njit(inline="always")
-def sample(data, px, py, pz, filt, ch, buf):
-    """Sample ``ch`` channels of data[z, y, x, :] at data index (px, py, pz) into buf."""
+def sample(data, px, py, pz, filt, ch, buf, alpha_first):
+    """Sample ``ch`` (1 or 4) channels of data[z, y, x, :] at data index (px, py, pz).
+
+    ``alpha_first`` (premultiplied RGBA data): channel 3 is sampled first and, where it is
+    0, the colours are not read: non-negative weights make them exactly 0 too.
+    """
     nz, ny, nx = data.shape[0], data.shape[1], data.shape[2]
     if filt == FILTER_ZOH:
         ix = _nearest(px, nx)
         iy = _nearest(py, ny)
         iz = _nearest(pz, nz)
-        for c in range(ch):
-            buf[c] = data[iz, iy, ix, c]
+        buf[0] = data[iz, iy, ix, 0]
+        if ch == 4:
+            buf[1] = data[iz, iy, ix, 1]
+            buf[2] = data[iz, iy, ix, 2]
+            buf[3] = data[iz, iy, ix, 3]
         return
     x0, x1, fx = _axis(px, nx)
     y0, y1, fy = _axis(py, ny)
     z0, z1, fz = _axis(pz, nz)
     gx = 1.0 - fx
-    gy = 1.0 - fy
-    gz = 1.0 - fz
-    for c in range(ch):
-        c00 = data[z0, y0, x0, c] * gx + data[z0, y0, x1, c] * fx
-        c01 = data[z0, y1, x0, c] * gx + data[z0, y1, x1, c] * fx
-        c10 = data[z1, y0, x0, c] * gx + data[z1, y0, x1, c] * fx
-        c11 = data[z1, y1, x0, c] * gx + data[z1, y1, x1, c] * fx
-        buf[c] = (c00 * gy + c01 * fy) * gz + (c10 * gy + c11 * fy) * fz
+    w00 = (1.0 - fy) * (1.0 - fz)
+    w01 = fy * (1.0 - fz)
+    w10 = (1.0 - fy) * fz
+    w11 = fy * fz
+    if ch == 1:
+        buf[0] = (
+            (data[z0, y0, x0, 0] * gx + data[z0, y0, x1, 0] * fx) * w00
+            + (data[z0, y1, x0, 0] * gx + data[z0, y1, x1, 0] * fx) * w01
+            + (data[z1, y0, x0, 0] * gx + data[z1, y0, x1, 0] * fx) * w10
+            + (data[z1, y1, x0, 0] * gx + data[z1, y1, x1, 0] * fx) * w11
+        )
+        return
+    if alpha_first:
+        buf[3] = (
+            (data[z0, y0, x0, 3] * gx + data[z0, y0, x1, 3] * fx) * w00
+            + (data[z0, y1, x0, 3] * gx + data[z0, y1, x1, 3] * fx) * w01
+            + (data[z1, y0, x0, 3] * gx + data[z1, y0, x1, 3] * fx) * w10
+            + (data[z1, y1, x0, 3] * gx + data[z1, y1, x1, 3] * fx) * w11
+        )
+        if buf[3] <= 0.0:
+            buf[0] = 0.0
+            buf[1] = 0.0
+            buf[2] = 0.0
+            return
+        last = 3
+    else:
+        last = 4
+    for c in range(last):
+        buf[c] = (
+            (data[z0, y0, x0, c] * gx + data[z0, y0, x1, c] * fx) * w00
+            + (data[z0, y1, x0, c] * gx + data[z0, y1, x1, c] * fx) * w01
+            + (data[z1, y0, x0, c] * gx + data[z1, y0, x1, c] * fx) * w10
+            + (data[z1, y1, x0, c] * gx + data[z1, y1, x1, c] * fx) * w11
+        )
 
 
 @njit(inline="always")
@@ -209,6 +223,12 @@ def warp_composite(
     d0 = virt_affine[0, 2]
     d1 = virt_affine[1, 2]
     d2 = virt_affine[2, 2]
+    ax, bx, fx = table[0, 3], table[0, 4], table[0, 2] != 0.0
+    ay, by, fy = table[1, 3], table[1, 4], table[1, 2] != 0.0
+    az, bz, fz = table[2, 3], table[2, 4], table[2, 2] != 0.0
+    pre = mode == MODE_OVER_PRE
+    lo0, lo1, lo2 = lo[0] - o[0], lo[1] - o[1], lo[2] - o[2]  # owned box about the origin
+    hi0, hi1, hi2 = hi[0] - o[0], hi[1] - o[1], hi[2] - o[2]
     for r in prange(rows):
         sy = row0 + r
         buf = np.zeros(4, dtype=np.float64)
@@ -249,19 +269,29 @@ def warp_composite(
             elif mode == MODE_MINIP:
                 acc0 = np.inf
             zf = ZNONE
+            # inverse permutation, z-rotation step: depends on screen x, y only
+            ux, uy = _unshear(sx - o_s[0], sy - o_s[1], az, bz, fz)
+            px0 = inv_affine[0, 0] * sx + inv_affine[0, 1] * sy + inv_affine[0, 3]
+            py0 = inv_affine[1, 0] * sx + inv_affine[1, 1] * sy + inv_affine[1, 3]
+            pz0 = inv_affine[2, 0] * sx + inv_affine[2, 1] * sy + inv_affine[2, 3]
             for sz in range(z_start, z_end + 1):
                 n_visit += 1
-                qx, qy, qz = unpermute_point(table, o_s, o, sx, sy, sz)
-                if qx < lo[0] or qx >= hi[0] or qy < lo[1] or qy >= hi[1] or qz < lo[2] or qz >= hi[2]:
+                qz, qx = _unshear(sz - o_s[2], ux, ay, by, fy)
+                if qx < lo0 or qx >= hi0:
+                    continue
+                qy, qz = _unshear(uy, qz, ax, bx, fx)
+                if qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2:
                     continue
                 n_owned += 1
                 if zf == ZNONE:
                     zf = sz
-                px = inv_affine[0, 0] * sx + inv_affine[0, 1] * sy + inv_affine[0, 2] * sz + inv_affine[0, 3]
-                py = inv_affine[1, 0] * sx + inv_affine[1, 1] * sy + inv_affine[1, 2] * sz + inv_affine[1, 3]
-                pz = inv_affine[2, 0] * sx + inv_affine[2, 1] * sy + inv_affine[2, 2] * sz + inv_affine[2, 3]
-                sample(data, px, py, pz, filt, ch, buf)
+                px = px0 + inv_affine[0, 2] * sz
+                py = py0 + inv_affine[1, 2] * sz
+                pz = pz0 + inv_affine[2, 2] * sz
+                sample(data, px, py, pz, filt, ch, buf, pre)
                 if mode == MODE_OVER_PRE:
+                    if buf[3] <= 0.0:
+                        continue
                     t = 1.0 - acc3
                     acc0 += t * buf[0]
                     acc1 += t * buf[1]

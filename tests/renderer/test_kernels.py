@@ -1,0 +1,89 @@
+"""Reference-vs-fast: every numba kernel against its plain-numpy twin (renderer/_kernels).
+
+Tolerance: both compute in float64 and store float32, with the same operation order per
+sample, so results agree to float32 rounding: max abs difference <= 1e-6 on values in [0, 1].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from renderer import pipeline
+from renderer._kernels import pps, pps_ref
+from renderer.phantoms import shepp_logan, sphere
+from renderer.pipeline import RenderParams, render
+from renderer.transfer import preset
+from renderer.view import View, make_geometry, permute
+from renderer.volume import Volume
+from renderer.warp import warp_composite
+from tests.renderer.test_view import grid_points
+
+TOL = 1e-6
+ANGLES = [(0, 0, 0), (30, -20, 75), (90, 0, 0), (100, -135, 170), (0, 89.999999, 0), (179.999999, 0, 45)]
+
+
+@pytest.fixture(scope="module")
+def head_like():
+    return Volume(shepp_logan(20), name="sl20")
+
+
+SCENES = [("composite", c, s) for c in ("pre", "post") for s in (False, True)] + [
+    (m, "pre", False) for m in ("mip", "minip", "average")
+]
+
+
+@pytest.mark.parametrize("angles", ANGLES)
+@pytest.mark.parametrize("mode,classification,shading", SCENES)
+@pytest.mark.parametrize("filt", ["zoh", "trilinear"])
+def test_render_numba_equals_numpy(head_like, angles, mode, classification, shading, filt):
+    p = RenderParams(*angles, mode=mode, filter=filt, classification=classification, shading=shading, tf="mri_head")
+    a = render(head_like, p, backend="numba")
+    b = render(head_like, p, backend="numpy")
+    assert a.samples == b.samples == head_like.data.size
+    assert np.abs(a.image - b.image).max() <= TOL
+
+
+@pytest.mark.nojit
+@pytest.mark.parametrize("angles", [(0, 0, 0), (33, -71, 128), (90, 180, 270)])
+def test_small_render_numba_equals_numpy(angles):
+    """Small enough to run under NUMBA_DISABLE_JIT=1 as well (make test runs both)."""
+    vol = Volume(sphere(7)[0])
+    for mode in ("composite", "mip"):
+        p = RenderParams(*angles, mode=mode, shading=True, classification="post")
+        a, b = render(vol, p), render(vol, p, backend="numpy")
+        assert a.samples == vol.data.size
+        assert np.abs(a.image - b.image).max() <= TOL
+
+
+@pytest.mark.parametrize("angles", ANGLES + [(1e6, -0.0, 1e-12), (45, 45, 45)])
+@pytest.mark.parametrize("shape", [(9, 14, 11), (1, 12, 12), (17, 32, 5)])
+def test_kernel_owns_exactly_the_permuted_voxels(angles, shape):
+    """Pull-form ownership (kernel) == push-form permutation (numpy), row by row."""
+    g = make_geometry(shape, View(*angles))
+    data = np.ones(shape + (1,), np.float32)
+    sub = warp_composite(data, g, pipeline.MODE_CODES["average"], 1, window=(0, 0, g.image_shape[0], g.image_shape[1]))
+    s = permute(g, grid_points(shape))
+    expect = np.zeros(g.image_shape, np.int64)
+    np.add.at(expect, (s[:, 1], s[:, 0]), 1)
+    assert sub.owned == data.size
+    assert np.array_equal(sub.acc[..., 1].astype(np.int64), expect)
+
+
+def test_pps_kernels_equal_numpy(rng):
+    vol = rng.uniform(0, 200, (6, 7, 8)).astype(np.float32)
+    tf = preset("mri_head", 0.0, 200.0, {"p50": 20, "p75": 50, "p90": 90, "p98": 150, "p99": 180})
+    lut, lo, sc = tf.table(0.0, 200.0)
+    a = np.empty(vol.shape + (4,), np.float32)
+    b = np.empty_like(a)
+    pps.classify(vol, lut, lo, sc, a)
+    pps_ref.classify(vol, lut, lo, sc, b)
+    assert np.abs(a - b).max() <= TOL
+    grad = rng.normal(size=vol.shape + (3,)).astype(np.float32)
+    grad[0, 0, 0] = 0.0
+    light = np.array([0.3, -0.4, -0.866])
+    pps.shade(a, grad, light, 0.3, 0.6, 0.3, 20.0, b)
+    c = np.empty_like(a)
+    pps_ref.shade(a, grad, light, 0.3, 0.6, 0.3, 20.0, c)
+    assert np.abs(b - c).max() <= TOL
+    assert (b[..., :3] <= b[..., 3:4] + 1e-7).all()  # associated colours never exceed alpha

@@ -1,0 +1,100 @@
+"""render(): only the stages a scene calls for run, and the record says which and why."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from renderer.phantoms import sphere
+from renderer.pipeline import RenderParams, render
+from renderer.volume import Volume
+
+
+@pytest.fixture()
+def vol():
+    return Volume(sphere(16)[0])
+
+
+def statuses(res):
+    return {s.name: s.status for s in res.stages}
+
+
+def test_mip_runs_no_gradient_no_classification(vol):
+    res = render(vol, RenderParams(10, 20, 30, mode="mip", shading=True))
+    assert statuses(res) == {"gradient": "skipped", "classify": "skipped", "shade": "skipped",
+                             "warp_composite": "ran", "finish": "ran"}
+    assert "mip" in res.stage("classify").why
+    assert len(vol.cache) == 0  # nothing derived was computed or stored
+
+
+def test_composite_without_shading_computes_no_gradient(vol):
+    res = render(vol, RenderParams(10, 20, 30, shading=False))
+    assert statuses(res)["gradient"] == "skipped" and res.stage("gradient").why == "shading off"
+    assert statuses(res)["classify"] == "ran"
+    assert not any(k[0] == "gradient" for k in vol.cache._d)
+
+
+def test_preclassified_volume_cached_per_transfer_function(vol):
+    p = RenderParams(10, 20, 30, tf="grey")
+    assert statuses(render(vol, p))["classify"] == "ran"
+    assert statuses(render(vol, p.with_(rx=50)))["classify"] == "cached"  # the view changed, not the TF
+    assert statuses(render(vol, p.with_(tf="mri_head")))["classify"] == "ran"
+
+
+def test_shading_pre_reruns_per_frame_but_reuses_gradient(vol):
+    p = RenderParams(10, 20, 30, shading=True)
+    first, second = render(vol, p), render(vol, p.with_(ry=80))
+    assert statuses(first)["gradient"] == "ran" and statuses(second)["gradient"] == "cached"
+    assert statuses(second)["shade"] == "ran"  # the headlight moved with the view
+
+
+def test_post_classification_classifies_per_sample(vol):
+    res = render(vol, RenderParams(10, 20, 30, classification="post", shading=True))
+    assert "per sample" in res.stage("classify").why and "per sample" in res.stage("shade").why
+    assert not any(k[0] == "classified" for k in vol.cache._d)
+
+
+def test_stage_times_and_counts_reported(vol):
+    res = render(vol, RenderParams(10, 20, 30))
+    assert res.samples == vol.data.size
+    assert res.visited >= res.samples
+    assert all(s.ms >= 0 for s in res.stages) and res.total_ms > 0
+    assert res.stages_header().startswith("gradient=skipped, classify=ran")
+
+
+@pytest.mark.parametrize(
+    "field,value,match",
+    [("mode", "xray", "mode must be one of composite, mip, minip, average"),
+     ("filter", "cubic", "filter must be one of zoh, trilinear"),
+     ("classification", "mid", "classification must be one of pre, post"),
+     ("gradient", "prewitt", "gradient must be one of central, sobel"),
+     ("tf", "nope", "tf must be one of"),
+     ("ert", 0.0, r"ert .* must be in \(0, 1\]"),
+     ("ert", 1.5, r"ert"),
+     ("sampling", 9.0, r"sampling must be in \[0.25, 4\]"),
+     ("ka", -0.1, r"ka must be in \[0, 1\]"),
+     ("shininess", 0.0, r"shininess must be in \[1, 256\]")],
+)
+def test_invalid_parameters_name_the_field_and_range(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        RenderParams(**{field: value})
+
+
+def test_sampling_refines_the_grid_and_corrects_opacity(vol):
+    """Twice the samples per mm, opacity corrected per step: each native ray agrees with the
+    fine render at the same screen point (bilinear between fine rays) within 0.05 alpha at
+    worst and 0.005 on average (discretisation of a smooth 16^3 sphere)."""
+    from scipy.ndimage import map_coordinates
+
+    p = RenderParams(10, 20, 30, tf="grey")
+    native = render(vol, p)
+    fine = render(vol, p.with_(sampling=2.0))
+    assert fine.samples == 8 * native.samples
+    gn, gf = native.geometry, fine.geometry
+    rows, cols = np.mgrid[0 : gn.image_shape[0], 0 : gn.image_shape[1]].astype(float)
+    fr = (rows - gn.c_s[1]) * 2.0 + gf.c_s[1]
+    fc = (cols - gn.c_s[0]) * 2.0 + gf.c_s[0]
+    alpha_fine = map_coordinates(fine.image[..., 3], [fr, fc], order=1, mode="constant")
+    diff = np.abs(native.image[..., 3] - alpha_fine)
+    assert native.image[..., 3].max() > 0.3  # the sphere is really there
+    assert diff.max() <= 0.05 and diff.mean() <= 0.005, (diff.max(), diff.mean())
