@@ -98,14 +98,24 @@ def window_ramp(center: float, width: float, amax: float, vmin: float, vmax: flo
     return ramp(center - width / 2.0, center + width / 2.0, amax, vmin, vmax, name=f"window({center:g},{width:g})")
 
 
-def _strictly_increasing(points, span: float):
-    """Nudge coinciding control-point positions (percentiles often coincide) apart."""
+def _strictly_increasing(points, span: float, top: float | None = None):
+    """Nudge coinciding control-point positions (percentiles often coincide) apart.
+
+    Forward (later points move up), then, if that pushed points past ``top`` (the data
+    maximum), backward from ``top`` (crowded points move down), so values at the maximum
+    keep the top points' colour and opacity (a binary mask stays visible).
+    """
     out, eps, last = [], max(span, 1.0) * 1e-6, -math.inf
     for v, *rgba in points:
         v = max(v, last + eps)
-        out.append((v, *rgba))
+        out.append([v, *rgba])
         last = v
-    return tuple(out)
+    if top is not None and span > 0 and out[-1][0] > top:
+        nxt = math.inf
+        for row in reversed(out):
+            row[0] = min(row[0], top, nxt - eps)
+            nxt = row[0]
+    return tuple(tuple(row) for row in out)
 
 
 #: Standard CT windows (centre, width) in Hounsfield units, as radiologists set them; use
@@ -151,6 +161,14 @@ _CT_POINTS = {
 }
 
 
+def _open_interval(lo: float, hi: float, vmin: float, vmax: float) -> tuple[float, float]:
+    """``(lo, hi)`` with ``hi > lo``: coinciding percentiles (e.g. a binary mask, where p75 =
+    p99 = vmax) move ``lo`` just below ``hi``, so the values at ``hi`` stay visible."""
+    if hi > lo:
+        return lo, hi
+    return hi - max(vmax - vmin, 1.0) * 1e-6, hi
+
+
 def preset(name: str, vmin: float, vmax: float, p: dict[str, float]) -> TransferFunction:
     """A named transfer function placed by the volume's range and percentiles ``p``.
 
@@ -159,9 +177,9 @@ def preset(name: str, vmin: float, vmax: float, p: dict[str, float]) -> Transfer
     (MRI intensities have no absolute scale).
     """
     if name == "grey":
-        return ramp(p["p75"], p["p99"], 0.25, vmin, vmax, name="grey")
+        return ramp(*_open_interval(p["p75"], p["p99"], vmin, vmax), 0.25, vmin, vmax, name="grey")
     if name == "mip_like":
-        return ramp(p["p90"], vmax, 0.6, vmin, vmax, name="mip_like")
+        return ramp(*_open_interval(p["p90"], vmax, vmin, vmax), 0.6, vmin, vmax, name="mip_like")
     if name == "mri_head":
         lo, mid, hi = p["p75"], p["p90"], p["p99"]
         pts = (
@@ -171,7 +189,7 @@ def preset(name: str, vmin: float, vmax: float, p: dict[str, float]) -> Transfer
             (hi, 1.0, 0.97, 0.92, 0.45),
             (vmax, 1.0, 1.0, 1.0, 0.6),
         )
-        return TransferFunction(_strictly_increasing(pts, vmax - vmin), name="mri_head")
+        return TransferFunction(_strictly_increasing(pts, vmax - vmin, vmax), name="mri_head")
     if name == "mri_brain":
         # A band over mid-to-high intensities (brain parenchyma in T1), transparent below
         # (background, CSF) and fading over the brightest voxels (scalp fat, vessels).
@@ -185,7 +203,7 @@ def preset(name: str, vmin: float, vmax: float, p: dict[str, float]) -> Transfer
             (p99 + 0.25 * (vmax - p99), 1.00, 0.95, 0.92, 0.04),
             (vmax, 1.0, 1.0, 1.0, 0.04),
         )
-        return TransferFunction(_strictly_increasing(pts, vmax - vmin), name="mri_brain")
+        return TransferFunction(_strictly_increasing(pts, vmax - vmin, vmax), name="mri_brain")
     if name == "generic":
         # For data of unknown modality: a warm ramp from the 75th percentile up.
         pts = (
@@ -195,7 +213,7 @@ def preset(name: str, vmin: float, vmax: float, p: dict[str, float]) -> Transfer
             (p["p99"], 1.00, 0.90, 0.60, 0.35),
             (vmax, 1.0, 1.0, 1.0, 0.5),
         )
-        return TransferFunction(_strictly_increasing(pts, vmax - vmin), name="generic")
+        return TransferFunction(_strictly_increasing(pts, vmax - vmin, vmax), name="generic")
     if name in _CT_POINTS:
         return TransferFunction(_CT_POINTS[name], name=name)
     raise KeyError(name)

@@ -1,0 +1,226 @@
+"""The data root: where uploaded volumes live, by validated name, strictly inside the root.
+
+* Names match :data:`NAME_RE` (a letter or digit, then up to 63 of ``A-Z a-z 0-9 _ . -``);
+  so no separators, no leading dot, no ``..`` components, nothing hidden.
+* :meth:`Storage.resolve` maps a *relative* path to a path inside the root: absolute paths,
+  ``..`` components, NUL bytes and anything (symlinks included) that resolves outside the
+  root are rejected.
+* Uploads are written to a hidden temporary file in the root, counted against a size limit
+  while streaming, and only then moved to their name (atomically; an existing name is not
+  replaced unless ``overwrite=True``), so a rejected or interrupted upload leaves nothing.
+* A DICOM series is saved as a directory of files (:meth:`Storage.save_series`).
+
+Errors are :class:`StorageError` (a ValueError) subclasses, so an HTTP layer can map
+:class:`NotFound` -> 404, :class:`AlreadyExists` -> 409, :class:`TooLarge` -> 413 and any
+other StorageError -> 400.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path, PurePath
+
+#: Default size limit of one upload (a file, or all files of a series together).
+DEFAULT_MAX_BYTES = 1 << 30  # 1 GiB
+
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+_TMP_PREFIX = ".upload-"
+_CHUNK = 1 << 20
+
+
+class StorageError(ValueError):
+    """A rejected name, path or upload."""
+
+
+class NotFound(StorageError):
+    """No volume of that name."""
+
+
+class AlreadyExists(StorageError):
+    """A volume of that name exists and overwrite was not asked for."""
+
+
+class TooLarge(StorageError):
+    """An upload over the size limit."""
+
+
+def validate_name(name) -> str:
+    """``name`` if it is a valid volume name, else StorageError naming the rule."""
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
+        raise StorageError(
+            f"invalid volume name {name!r}: use 1-64 characters A-Z a-z 0-9 _ . -, starting with a letter or digit"
+        )
+    return name
+
+
+def _chunks(data) -> Iterable[bytes]:
+    """bytes / bytearray / memoryview, a binary file object, or an iterable of byte chunks."""
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        yield bytes(data)
+    elif hasattr(data, "read"):
+        while True:
+            b = data.read(_CHUNK)
+            if not b:
+                break
+            yield b
+    else:
+        for b in data:
+            if not isinstance(b, (bytes, bytearray, memoryview)):
+                raise StorageError(f"upload data must be bytes, got a chunk of {type(b).__name__}")
+            yield bytes(b)
+
+
+class Storage:
+    """Volumes stored under one root directory (created if missing)."""
+
+    def __init__(self, root: str | os.PathLike, *, max_bytes: int = DEFAULT_MAX_BYTES):
+        if isinstance(max_bytes, bool) or not isinstance(max_bytes, int) or max_bytes < 1:
+            raise ValueError(f"max_bytes must be a positive integer, got {max_bytes!r}")
+        root = Path(root)
+        root.mkdir(parents=True, exist_ok=True)
+        self.root = root.resolve(strict=True)
+        self.max_bytes = max_bytes
+
+    # ---- paths
+
+    def resolve(self, rel: str | os.PathLike) -> Path:
+        """The path of ``rel`` inside the root; StorageError if it is not strictly inside."""
+        s = os.fspath(rel)
+        if isinstance(s, bytes) or not s or "\x00" in s:
+            raise StorageError(f"invalid path {rel!r}")
+        pure = PurePath(s)
+        if pure.is_absolute() or s.startswith(("/", "\\")) or (len(s) > 1 and s[1] == ":"):
+            raise StorageError(f"path {s!r} must be relative to the data root")
+        if any(part == ".." for part in re.split(r"[\\/]", s)):
+            raise StorageError(f"path {s!r} must not contain '..'")
+        target = (self.root / pure).resolve()
+        if target == self.root or not target.is_relative_to(self.root):
+            raise StorageError(f"path {s!r} resolves outside the data root")
+        return target
+
+    def path(self, name: str) -> Path:
+        """The path of volume ``name`` (which need not exist yet)."""
+        return self.resolve(validate_name(name))
+
+    def exists(self, name: str) -> bool:
+        p = self.path(name)
+        return p.exists()
+
+    def names(self) -> list[str]:
+        """Stored volume names, sorted (temporary and hidden entries are left out)."""
+        out = []
+        for p in self.root.iterdir():
+            if not NAME_RE.fullmatch(p.name):
+                continue
+            try:
+                self.resolve(p.name)
+            except StorageError:
+                continue  # e.g. a symlink pointing out of the root
+            out.append(p.name)
+        return sorted(out)
+
+    # ---- writing
+
+    def _write_limited(self, fh, data, budget: int, what: str) -> int:
+        n = 0
+        for b in _chunks(data):
+            n += len(b)
+            if n > budget:
+                raise TooLarge(f"{what} exceeds the upload limit of {self.max_bytes:,} bytes")
+            fh.write(b)
+        return n
+
+    def save(self, name: str, data, *, overwrite: bool = False) -> Path:
+        """Store ``data`` (bytes, file object or iterable of chunks) as volume ``name``."""
+        final = self.path(name)
+        if final.exists() and not overwrite:
+            raise AlreadyExists(f"volume {name!r} already exists")
+        if final.is_dir() and not final.is_symlink():
+            raise AlreadyExists(f"volume {name!r} is a series directory; delete it first")
+        fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, dir=self.root)
+        tmp_path = Path(tmp)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                n = self._write_limited(fh, data, self.max_bytes, f"upload {name!r}")
+            if n == 0:
+                raise StorageError(f"upload {name!r} is empty")
+            if overwrite:
+                os.replace(tmp_path, final)
+            else:
+                try:
+                    os.link(tmp_path, final)  # atomic "create if absent"
+                except FileExistsError:
+                    raise AlreadyExists(f"volume {name!r} already exists") from None
+                tmp_path.unlink()
+        except BaseException:
+            tmp_path.unlink(missing_ok=True)
+            raise
+        return final
+
+    def save_series(self, name: str, files: Mapping[str, object], *, overwrite: bool = False) -> Path:
+        """Store a DICOM series: ``files`` maps file names (validated like volume names) to data."""
+        final = self.path(name)
+        if not files:
+            raise StorageError(f"series {name!r} has no files")
+        for fname in files:
+            try:
+                validate_name(fname)
+            except StorageError:
+                raise StorageError(f"invalid file name {fname!r} in series {name!r}") from None
+        if final.exists() and not overwrite:
+            raise AlreadyExists(f"volume {name!r} already exists")
+        tmpdir = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=self.root))
+        try:
+            budget = self.max_bytes
+            for fname, data in files.items():
+                with open(tmpdir / fname, "xb") as fh:
+                    budget -= self._write_limited(fh, data, budget, f"series {name!r}")
+            if overwrite and final.exists():
+                self.delete(name)
+            try:
+                os.rename(tmpdir, final)  # fails if final appeared meanwhile (non-empty dir or file)
+            except OSError:
+                raise AlreadyExists(f"volume {name!r} already exists") from None
+        except BaseException:
+            shutil.rmtree(tmpdir, ignore_errors=True)
+            raise
+        return final
+
+    def ingest(self, name: str, data, *, series: bool = False, **read_kw):
+        """Save (never replacing), then read with :func:`server.readers.read_volume`.
+
+        If the upload does not read as a volume it is deleted again and the reader's
+        VolumeError propagates, so a rejected upload leaves the store as it was.  Returns
+        the Volume, named ``name``.  ``series=True``: ``data`` maps file names to data.
+        """
+        from server.readers import read_volume  # noqa: PLC0415
+
+        path = self.save_series(name, data) if series else self.save(name, data)
+        try:
+            vol = read_volume(path, **read_kw)
+        except BaseException:
+            self.delete(name)
+            raise
+        vol.name = name
+        return vol
+
+    # ---- deleting
+
+    def delete(self, name: str) -> None:
+        """Remove volume ``name`` (a file, or a series directory)."""
+        validate_name(name)
+        p = self.root / name
+        if p.is_symlink():
+            p.unlink()  # the link only, never its target
+            return
+        p = self.path(name)
+        if not p.exists():
+            raise NotFound(f"no stored volume {name!r}")
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
