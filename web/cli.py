@@ -1,7 +1,14 @@
-"""``permweb`` command line: ``render`` one image; ``serve`` the web service (see README).
+"""``permweb`` command line (see README).
+
+  permweb render          one image to .png / .gif / .npy, in this process
+  permweb serve           render server + web tier together (``make run``)
+  permweb render-server   the persistent render server alone (also ``python -m server``)
+  permweb web             the web tier alone, talking to a running render server
+  permweb status          ask the render server (exit 0 when a worker is ready)
 
 Render options are generated from :class:`renderer.pipeline.RenderParams` and its
-registries, so the CLI, the REST API and the HTML form share parameter names.
+registries, so the CLI, the REST API and the HTML form share parameter names.  Server
+options default to the ``PERMWEB_*`` settings (server/config.py); flags override them.
 """
 
 from __future__ import annotations
@@ -63,7 +70,75 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--size", type=int, default=None, help="longer side of the png/gif in pixels (default: native)")
     r.add_argument("-o", "--output", required=True)
     r.set_defaults(func=cmd_render)
+
+    from server.render_server import add_server_options
+
+    rs = sub.add_parser("render-server", help="run the persistent render server (forks render workers)")
+    add_server_options(rs)
+    rs.set_defaults(func=cmd_render_server)
+
+    sv = sub.add_parser("serve", help="run render server + web tier (http://127.0.0.1:8000 by default)")
+    add_server_options(sv)
+    _add_web_options(sv)
+    sv.set_defaults(func=cmd_serve)
+
+    w = sub.add_parser("web", help="run the web tier only, against a running render server")
+    _add_web_options(w)
+    w.add_argument("--socket", default=None, help="render server Unix socket path")
+    w.add_argument("--render-tcp", default=None, metavar="127.0.0.1:PORT", help="render server TCP loopback address")
+    w.add_argument("--log-level", default="INFO")
+    w.set_defaults(func=cmd_web)
+
+    st = sub.add_parser("status", help="render server status; exit 0 ready, 1 warming up, 2 unreachable")
+    st.add_argument("--socket", default=None, help="render server Unix socket path")
+    st.add_argument("--render-tcp", default=None, metavar="127.0.0.1:PORT")
+    st.add_argument("--memory", action="store_true", help="RSS / PSS of every render-server process")
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=cmd_status)
     return ap
+
+
+def _add_web_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--host", default=None, help="web tier bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="web tier port (default 8000)")
+
+
+def _settings(ns: argparse.Namespace):
+    from server.render_server import settings_from_args
+
+    return settings_from_args(ns)
+
+
+def cmd_render_server(ns: argparse.Namespace) -> int:
+    from server.render_server import run_from_args
+
+    return run_from_args(ns)
+
+
+def cmd_serve(ns: argparse.Namespace) -> int:
+    import logging
+
+    from web.serve import serve
+
+    logging.basicConfig(level=ns.log_level.upper())
+    return serve(_settings(ns), ns.log_level)
+
+
+def cmd_web(ns: argparse.Namespace) -> int:
+    import logging
+
+    from web.serve import run_web
+
+    logging.basicConfig(level=ns.log_level.upper())
+    run_web(_settings(ns), ns.log_level)
+    return 0
+
+
+def cmd_status(ns: argparse.Namespace) -> int:
+    from server.protocol import Address
+    from web.serve import status
+
+    return status(Address.parse(_settings(ns).render_address), ns.memory, ns.json)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,84 @@
+"""Settings of both tiers, from the environment (prefix ``PERMWEB_``) via pydantic-settings.
+
+One class for the render server and the web tier, so that `permweb serve`, the two
+docker-compose services and the tests agree on names and defaults:
+
+  PERMWEB_HOST            web tier bind address (default 127.0.0.1)
+  PERMWEB_PORT            web tier port (8000)
+  PERMWEB_WORKERS         render workers (default: CPU count)
+  PERMWEB_VOLUMES         volumes to load, JSON list or comma-separated (default: mri_head)
+  PERMWEB_SOCKET          render server Unix socket path
+  PERMWEB_RENDER_TCP      optional TCP loopback address of the render server, 127.0.0.1:PORT;
+                          when set, the web tier uses it instead of the Unix socket
+  PERMWEB_QUEUE_LENGTH    requests that may wait for a worker; beyond it: busy / 503
+  PERMWEB_MAX_SIZE        largest image side the API accepts (<= 2048)
+  PERMWEB_RENDER_TIMEOUT  seconds a worker may take for one job before it is killed
+  PERMWEB_CLIENT_TIMEOUT  seconds the web tier waits for the render server's answer
+  PERMWEB_NUMBA_THREADS   numba threads per job; 0 = adaptive (cores // busy workers)
+  PERMWEB_RETRY_AFTER     minimum Retry-After seconds on 503
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from functools import lru_cache
+from typing import Annotated
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from renderer.image import MAX_SIZE
+
+
+def default_socket() -> str:
+    """$XDG_RUNTIME_DIR/permweb/render.sock, else /tmp/permweb-<uid>/render.sock."""
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    base = os.path.join(xdg, "permweb") if xdg else os.path.join(tempfile.gettempdir(), f"permweb-{os.getuid()}")
+    return os.path.join(base, "render.sock")
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="PERMWEB_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=1, le=65535)
+    workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, le=64)
+    volumes: Annotated[list[str], NoDecode] = ["mri_head"]
+    socket: str = Field(default_factory=default_socket)
+    render_tcp: str | None = None
+    queue_length: int = Field(16, ge=0, le=10_000)
+    max_size: int = Field(MAX_SIZE, ge=16, le=MAX_SIZE)
+    render_timeout: float = Field(60.0, gt=0)
+    client_timeout: float = Field(120.0, gt=0)
+    numba_threads: int = Field(0, ge=0, le=256)
+    retry_after: int = Field(1, ge=1, le=3600)
+    warmup: bool = True
+
+    @field_validator("volumes", mode="before")
+    @classmethod
+    def _split(cls, v):
+        if isinstance(v, str):
+            v = v.strip()
+            if v.startswith("["):
+                import json
+
+                return json.loads(v)
+            return [s.strip() for s in v.split(",") if s.strip()]
+        return v
+
+    @field_validator("volumes")
+    @classmethod
+    def _nonempty(cls, v):
+        if not v:
+            raise ValueError("at least one volume")
+        return v
+
+    @property
+    def render_address(self) -> str:
+        return f"tcp:{self.render_tcp}" if self.render_tcp else f"unix:{self.socket}"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

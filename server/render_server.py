@@ -1,0 +1,673 @@
+"""The persistent render server (HPL-97-116 Fig. 17: the render server that forks workers).
+
+Process structure::
+
+    parent (this module; asyncio, no numba kernels ever run here)
+      |- owns one shared-memory block per volume (server.shm), loaded once at start-up
+      |- listens on a Unix socket (default) and/or TCP loopback (server.protocol frames)
+      |- bounded queue of waiting render requests (admission control)
+      |- W forked workers (server.worker), each on its own socketpair channel
+      `- (multiprocessing's resource tracker: unlinks the shm blocks if the parent is killed)
+
+Why fork, and why from the parent: the volumes are mapped MAP_SHARED before the fork, so
+every worker sees the same physical pages (total = one copy of each volume + per-worker
+derived arrays and frame buffers; see ``STATUS {memory: true}``); the parent runs no
+numba kernel, so no numba thread pool exists at fork time (forking a process whose
+thread pool is running is unsafe); the parent also starts no threads at all (child reaping
+polls ``waitpid(WNOHANG)`` from the loop rather than using an executor thread).  After the
+fork the child closes every inherited socket (see ``worker.after_fork``).
+
+Scheduling - whole frames vs bricks.  A request is dispatched when a worker is idle.  The
+split policy (:func:`split_count`) decomposes a request into brick tasks across the idle
+workers only when no other request is waiting (that lowers one request's latency on an
+otherwise idle machine); when requests are waiting, each worker renders one whole frame,
+which maximises throughput (no merge work, no duplicated per-brick classification, no
+subframe traffic) and gives the same latency to everybody.  Until the renderer provides
+bricks (``renderer.bricks``; workers announce ``"brick"`` in READY.job_types) every
+request is one frame, and the lone-request case instead gets all cores through the numba
+thread count of its job (``threads = cores // busy workers``), which is the same
+shared-memory parallelism within one frame.
+
+Admission control: at most ``queue_length`` requests wait (plus one in flight per
+worker); a request beyond that gets BUSY at once with a Retry-After estimate from the
+recent frame times.  A client that closes its connection while its request waits is
+dropped from the queue (counted in ``stats.dropped``) and never rendered; if it goes
+while its frame is being rendered the result is discarded (``stats.abandoned``).
+
+Failures: a job that raises in a worker is answered with ERROR and the worker carries on;
+a worker that dies (its channel reaches EOF) is reaped and replaced, and the request it
+was rendering is retried once on another worker (then ERROR worker_crashed) - a second
+crash on the same request suggests the request itself kills workers.  A job running past
+``render_timeout`` gets its worker killed (and replaced) and an ERROR timeout reply.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import itertools
+import logging
+import math
+import os
+import signal
+import socket
+import time
+from dataclasses import dataclass, field
+
+from renderer.pipeline import RenderParams  # imported before forking: numba's modules are shared
+
+from . import memstat, worker
+from .protocol import Address, Message, MsgType, ProtocolError, frames, read_message, write_message
+from .shm import VolumeStore
+
+log = logging.getLogger("permweb.render_server")
+
+#: Formats the render server produces (the web API offers png and gif).
+SERVER_FORMATS = ("png", "gif", "npy")
+
+
+@dataclass
+class ServerConfig:
+    volumes: list[str] = field(default_factory=lambda: ["mri_head"])
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    socket: str | None = None
+    tcp: str | None = None  # "127.0.0.1:PORT"
+    queue_length: int = 16
+    render_timeout: float = 60.0
+    max_size: int = 2048
+    numba_threads: int = 0  # 0 = adaptive
+    warmup: bool = True
+
+    @classmethod
+    def from_settings(cls, s) -> "ServerConfig":
+        return cls(volumes=list(s.volumes), workers=s.workers, socket=s.socket, tcp=s.render_tcp,
+                   queue_length=s.queue_length, render_timeout=s.render_timeout, max_size=s.max_size,
+                   numba_threads=s.numba_threads, warmup=s.warmup)
+
+
+def split_count(idle: int, waiting: int, can_brick: bool) -> int:
+    """How many tasks to cut the next request into: bricks across all idle workers when
+    nobody else waits and the workers can render bricks; else one whole frame."""
+    if not can_brick or waiting > 0 or idle < 2:
+        return 1
+    return idle
+
+
+@dataclass(eq=False)
+class Request:
+    id: int
+    header: dict  # validated: volume, params, format, size
+    reader: asyncio.StreamReader | None
+    future: asyncio.Future
+    t_arrived: float = field(default_factory=time.perf_counter)
+    t_dispatched: float | None = None
+    attempts: int = 0
+    gone: bool = False
+    parts: int = 1
+    results: list = field(default_factory=list)
+
+    def client_gone(self) -> bool:
+        return self.gone or (self.reader is not None and self.reader.at_eof())
+
+
+@dataclass(eq=False)
+class Worker:
+    wid: int
+    pid: int
+    reader: asyncio.StreamReader
+    writer: asyncio.StreamWriter
+    state: str = "starting"  # starting | idle | busy | dead
+    request: Request | None = None
+    job_started: float = 0.0
+    timer: asyncio.TimerHandle | None = None
+    jobs: int = 0
+    busy_s: float = 0.0
+    spawned: float = field(default_factory=time.time)
+    warmup_ms: float | None = None
+    threads: int | None = None
+    job_types: tuple[str, ...] = ("frame",)
+    timed_out: bool = False
+
+    def info(self) -> dict:
+        return {"id": self.wid, "pid": self.pid, "state": self.state, "jobs": self.jobs,
+                "busy_s": round(self.busy_s, 3), "warmup_ms": self.warmup_ms, "threads": self.threads,
+                "job_types": list(self.job_types), "age_s": round(time.time() - self.spawned, 1)}
+
+
+class RenderServer:
+    def __init__(self, cfg: ServerConfig):
+        if cfg.workers < 1:
+            raise ValueError("workers must be >= 1")
+        if not cfg.socket and not cfg.tcp:
+            raise ValueError("the render server needs a Unix socket path or a TCP loopback address")
+        self.cfg = cfg
+        self.store = VolumeStore()
+        self.workers: dict[int, Worker] = {}
+        self.queue: collections.deque[Request] = collections.deque()
+        self.cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        self.stats = collections.Counter()
+        self.started = time.time()
+        self.avg_frame_s = 0.5
+        self._wid = itertools.count(1)
+        self._rid = itertools.count(1)
+        self._servers: list[asyncio.base_events.Server] = []
+        self._tasks: set[asyncio.Task] = set()
+        self._crash_times: collections.deque[float] = collections.deque(maxlen=10)
+        self._closing = False
+        self._stopped: asyncio.Event | None = None
+        self.addresses: list[Address] = []
+
+    # ---- start-up ---------------------------------------------------------------------
+
+    def load_volumes(self) -> None:
+        """Load every configured volume once and place it in shared memory."""
+        from .volumes import load_volume
+
+        for spec in self.cfg.volumes:
+            t0 = time.perf_counter()
+            vol = load_volume(spec)
+            sv = self.store.add(vol)
+            del vol
+            log.info("volume %s: %s %s, %.1f MB in shm %s (%.0f ms)", sv.name, "x".join(map(str, sv.shape)), sv.dtype,
+                     sv.nbytes / 1e6, sv.shm.name, (time.perf_counter() - t0) * 1e3)
+
+    async def start(self) -> None:
+        self._stopped = asyncio.Event()
+        if not self.store.volumes:
+            self.load_volumes()
+        for _ in range(self.cfg.workers):
+            await self._spawn()
+        if self.cfg.socket:
+            path = self.cfg.socket
+            _prepare_socket_path(path)
+            srv = await asyncio.start_unix_server(self._client, path=path, limit=1 << 20)
+            os.chmod(path, 0o660)
+            self._servers.append(srv)
+            self.addresses.append(Address(path=path))
+        if self.cfg.tcp:
+            a = Address.parse("tcp:" + self.cfg.tcp)
+            srv = await asyncio.start_server(self._client, a.host, a.port, limit=1 << 20)
+            port = srv.sockets[0].getsockname()[1]
+            self._servers.append(srv)
+            self.addresses.append(Address(host=a.host, port=port))
+        self._task(self._reaper())
+        log.info("render server %d listening on %s; %d workers, queue %d", os.getpid(),
+                 ", ".join(map(str, self.addresses)), self.cfg.workers, self.cfg.queue_length)
+
+    def _task(self, coro) -> asyncio.Task:
+        t = asyncio.ensure_future(coro)
+        self._tasks.add(t)
+        t.add_done_callback(self._tasks.discard)
+        return t
+
+    async def _spawn(self) -> Worker:
+        parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        wid = next(self._wid)
+        threads = self.cfg.numba_threads or max(1, self.cores // self.cfg.workers)
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            parent_sock.close()
+            worker.after_fork({child_sock.fileno()})
+            worker.run(child_sock, self.store.volumes, threads, self.cfg.warmup)
+        child_sock.close()
+        reader, writer = await asyncio.open_unix_connection(sock=parent_sock, limit=1 << 20)
+        w = Worker(wid, pid, reader, writer)
+        self.workers[wid] = w
+        self.stats["spawned"] += 1
+        self._task(self._worker_loop(w))
+        log.info("worker %d forked: pid %d", wid, pid)
+        return w
+
+    # ---- workers ----------------------------------------------------------------------
+
+    async def _worker_loop(self, w: Worker) -> None:
+        try:
+            while True:
+                m = await read_message(w.reader)
+                if m is None:
+                    break
+                if m.type == MsgType.READY:
+                    w.state, w.warmup_ms, w.threads = "idle", m.header.get("warmup_ms"), m.header.get("threads")
+                    w.job_types = tuple(m.header.get("job_types", ("frame",)))
+                    log.info("worker %d (pid %d) ready after %.0f ms warm-up", w.wid, w.pid, w.warmup_ms or 0)
+                    self._pump()
+                elif m.type in (MsgType.DONE, MsgType.FAIL):
+                    self._job_finished(w, m)
+                else:
+                    log.warning("worker %d sent unexpected %s", w.wid, m.type.name)
+        except (ProtocolError, ConnectionError, OSError) as e:
+            log.warning("worker %d channel error: %s", w.wid, e)
+        await self._worker_exited(w)
+
+    def _job_finished(self, w: Worker, m: Message) -> None:
+        if w.timer:
+            w.timer.cancel()
+            w.timer = None
+        req, w.request = w.request, None
+        dt = time.perf_counter() - w.job_started
+        w.busy_s += dt
+        w.jobs += 1
+        w.state = "idle"
+        if m.type == MsgType.DONE:
+            self.avg_frame_s = 0.8 * self.avg_frame_s + 0.2 * dt
+        if req is not None and not req.future.done():
+            req.results.append(m)
+            if len(req.results) == req.parts:
+                self._complete(req)
+        self._pump()
+
+    def _complete(self, req: Request) -> None:
+        """All tasks of a request are back: one frame, or (later) bricks to merge."""
+        if req.parts == 1:
+            m = req.results[0]
+        else:  # pragma: no cover - bricks are not in the renderer yet
+            m = self._combine_bricks(req)
+        if req.client_gone():
+            self.stats["abandoned"] += 1
+        elif m.type == MsgType.DONE:
+            self.stats["rendered"] += 1
+        else:
+            self.stats["failed"] += 1
+        req.future.set_result(m)
+
+    def _combine_bricks(self, req: Request) -> Message:  # pragma: no cover
+        raise NotImplementedError("brick tasks are dispatched only when workers announce them")
+
+    async def _worker_exited(self, w: Worker) -> None:
+        was_ready = w.state != "starting"
+        w.state = "dead"
+        self.workers.pop(w.wid, None)
+        if w.timer:
+            w.timer.cancel()
+        w.writer.close()
+        status = await self._reap(w.pid)
+        req, w.request = w.request, None
+        if not self._closing:
+            self.stats["crashed"] += 1
+            self._crash_times.append(time.monotonic())
+            log.warning("worker %d (pid %d) exited: %s%s", w.wid, w.pid, _describe_status(status),
+                        "" if was_ready else " during warm-up")
+        if req is not None and not req.future.done():
+            if w.timed_out:
+                pass  # already answered
+            elif req.attempts < 2 and not req.client_gone() and not self._closing:
+                self.stats["retried"] += 1
+                req.results.clear()
+                self.queue.appendleft(req)
+            else:
+                self.stats["failed"] += 1
+                req.future.set_result(Message(MsgType.ERROR, {
+                    "code": "worker_crashed",
+                    "message": f"the render worker died while rendering this request ({_describe_status(status)}); "
+                               "it has been replaced",
+                }))
+        if not self._closing:
+            await self._respawn_delay()
+            if not self._closing:
+                await self._spawn()
+        self._pump()
+
+    async def _respawn_delay(self) -> None:
+        now = time.monotonic()
+        recent = sum(1 for t in self._crash_times if now - t < 10.0)
+        if recent >= 3:  # crash loop: back off so a broken install does not spin the CPU
+            await asyncio.sleep(min(5.0, 0.25 * 2 ** (recent - 3)))
+
+    async def _reap(self, pid: int, timeout: float = 5.0) -> int | None:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                done, status = os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                return None
+            if done:
+                return status
+            if time.monotonic() > deadline:
+                _kill(pid)
+                deadline = time.monotonic() + timeout
+            await asyncio.sleep(0.01)
+
+    async def _reaper(self) -> None:
+        """Belt and braces: notice a worker that died without its channel reporting EOF."""
+        while not self._closing:
+            await asyncio.sleep(1.0)
+            for w in list(self.workers.values()):
+                try:
+                    done, _ = os.waitpid(w.pid, os.WNOHANG)
+                except ChildProcessError:
+                    done = w.pid
+                if done:
+                    w.writer.close()  # the worker loop sees EOF and replaces it
+
+    def _on_timeout(self, w: Worker) -> None:
+        req = w.request
+        w.timed_out = True
+        self.stats["timeouts"] += 1
+        if req is not None and not req.future.done():
+            self.stats["failed"] += 1
+            req.future.set_result(Message(MsgType.ERROR, {
+                "code": "timeout", "message": f"rendering took longer than {self.cfg.render_timeout:g} s; the worker was restarted"}))
+        log.warning("worker %d (pid %d) exceeded %.1f s: killing it", w.wid, w.pid, self.cfg.render_timeout)
+        _kill(w.pid)
+
+    # ---- dispatch ---------------------------------------------------------------------
+
+    def idle_workers(self) -> list[Worker]:
+        return [w for w in self.workers.values() if w.state == "idle"]
+
+    def _pump(self) -> None:
+        """Hand waiting requests to idle workers (called whenever either changes)."""
+        while self.queue and not self._closing:
+            idle = self.idle_workers()
+            if not idle:
+                return
+            req = self.queue.popleft()
+            if req.client_gone():
+                req.gone = True
+                self.stats["dropped"] += 1
+                if not req.future.done():
+                    req.future.set_result(Message(MsgType.ERROR, {"code": "gone", "message": "client went away"}))
+                continue
+            can_brick = all("brick" in w.job_types for w in idle)
+            n = split_count(len(idle), len(self.queue), can_brick)
+            req.parts, req.results = n, []
+            req.attempts += 1
+            req.t_dispatched = req.t_dispatched or time.perf_counter()
+            busy = sum(1 for w in self.workers.values() if w.state == "busy") + n
+            threads = self.cfg.numba_threads or max(1, self.cores // busy)
+            jobs = self._jobs_for(req, n, threads)
+            for w, job in zip(idle[:n], jobs):
+                self._start(w, req, job)
+
+    def _jobs_for(self, req: Request, n: int, threads: int) -> list[dict]:
+        h = req.header
+        if n == 1:
+            return [{"job": "frame", "id": req.id, "volume": h["volume"], "params": h["params"],
+                     "format": h["format"], "size": h.get("size"), "threads": threads}]
+        # pragma: no cover - bricks: every worker plans the same decomposition and renders part i
+        return [{"job": "brick", "id": req.id, "volume": h["volume"], "params": h["params"],
+                 "parts": n, "part": i, "threads": threads} for i in range(n)]
+
+    def _start(self, w: Worker, req: Request, job: dict) -> None:
+        w.state, w.request, w.job_started, w.timed_out = "busy", req, time.perf_counter(), False
+        w.writer.writelines(frames(MsgType.JOB, job))
+        w.timer = asyncio.get_running_loop().call_later(self.cfg.render_timeout, self._on_timeout, w)
+
+    # ---- clients ----------------------------------------------------------------------
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            try:
+                m = await asyncio.wait_for(read_message(reader), 30.0)
+            except ProtocolError as e:
+                self.stats["protocol_errors"] += 1
+                await write_message(writer, MsgType.ERROR, {"code": e.code, "message": str(e)})
+                return
+            except asyncio.TimeoutError:
+                return
+            if m is None:
+                return
+            if m.type == MsgType.RENDER:
+                await self._render(m, reader, writer)
+            elif m.type == MsgType.STATUS:
+                await write_message(writer, MsgType.STATUS_REPLY, self.status(bool(m.header.get("memory"))))
+            elif m.type == MsgType.VOLUMES:
+                await write_message(writer, MsgType.VOLUMES_REPLY, {"volumes": self.store.describe()})
+            else:
+                await write_message(writer, MsgType.ERROR, {"code": "protocol", "message": f"unexpected {m.type.name}"})
+        except (ConnectionError, BrokenPipeError):
+            pass
+        finally:
+            writer.close()
+
+    def validate(self, h: dict) -> dict | Message:
+        """The RENDER header checked here, before it takes a queue slot (the web tier has
+        validated it already; this guards other clients).  ERROR replies name the field."""
+        name = h.get("volume")
+        if name not in self.store:
+            return Message(MsgType.ERROR, {"code": "unknown_volume", "field": "volume",
+                                           "message": f"unknown volume {name!r}; loaded: {', '.join(self.store.names())}",
+                                           "allowed": self.store.names()})
+        fmt = h.get("format", "png")
+        if fmt not in SERVER_FORMATS:
+            return Message(MsgType.ERROR, {"code": "bad_params", "field": "format", "allowed": list(SERVER_FORMATS),
+                                           "message": f"format must be one of {', '.join(SERVER_FORMATS)}, got {fmt!r}"})
+        size = h.get("size")
+        if size is not None and not (isinstance(size, int) and 16 <= size <= self.cfg.max_size):
+            return Message(MsgType.ERROR, {"code": "bad_params", "field": "size",
+                                           "message": f"size must be an integer in [16, {self.cfg.max_size}], got {size!r}"})
+        params = h.get("params") or {}
+        if not isinstance(params, dict):
+            return Message(MsgType.ERROR, {"code": "bad_params", "field": "params", "message": "params must be an object"})
+        try:
+            RenderParams(**params)
+        except (TypeError, ValueError) as e:
+            msg = str(e)
+            fld = next((k for k in params if msg.startswith(k) or f"'{k}'" in msg), None)
+            return Message(MsgType.ERROR, {"code": "bad_params", "field": fld, "message": msg})
+        return {"volume": name, "params": params, "format": fmt, "size": size}
+
+    def retry_after(self) -> int:
+        waiting = len(self.queue) + sum(1 for w in self.workers.values() if w.state == "busy")
+        return max(1, math.ceil(waiting * self.avg_frame_s / max(1, len(self.workers))))
+
+    async def _render(self, m: Message, reader, writer) -> None:
+        self.stats["requests"] += 1
+        v = self.validate(m.header)
+        if isinstance(v, Message):
+            self.stats["invalid"] += 1
+            await write_message(writer, v.type, v.header)
+            return
+        if self._closing:
+            await write_message(writer, MsgType.BUSY, {"retry_after": 5, "message": "render server is shutting down"})
+            return
+        if len(self.queue) >= self.cfg.queue_length and not (self.idle_workers() and not self.queue):
+            self.stats["busy"] += 1
+            await write_message(writer, MsgType.BUSY, {
+                "retry_after": self.retry_after(), "queued": len(self.queue), "capacity": self.cfg.queue_length,
+                "message": f"render queue full ({len(self.queue)} waiting for {len(self.workers)} workers)"})
+            return
+        req = Request(next(self._rid), v, reader, asyncio.get_running_loop().create_future())
+        self.queue.append(req)
+        self._pump()
+        watch = asyncio.ensure_future(reader.read(1))  # b"" = EOF: the client has gone away
+        try:
+            await asyncio.wait({req.future, watch}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            if not watch.done():
+                watch.cancel()
+        if not req.future.done():
+            req.gone = True
+            if req in self.queue:
+                self.queue.remove(req)
+                self.stats["dropped"] += 1
+                log.info("request %d dropped: client went away while queued", req.id)
+                req.future.set_result(Message(MsgType.ERROR, {"code": "gone", "message": "client went away"}))
+            return  # in flight: the worker finishes, _complete counts it as abandoned
+        res: Message = req.future.result()
+        if res.type == MsgType.DONE:
+            now = time.perf_counter()
+            h = dict(res.header)
+            h.update(queue_ms=round(((req.t_dispatched or now) - req.t_arrived) * 1e3, 3),
+                     server_ms=round((now - req.t_arrived) * 1e3, 3), workers=req.parts,
+                     worker_pids=[r.header.get("pid") for r in req.results], attempts=req.attempts,
+                     workers_total=len(self.workers))
+            await write_message(writer, MsgType.IMAGE, h, res.payload)
+        else:
+            await write_message(writer, MsgType.ERROR, res.header)
+
+    # ---- status -----------------------------------------------------------------------
+
+    def status(self, memory: bool = False) -> dict:
+        ws = sorted(self.workers.values(), key=lambda w: w.wid)
+        st = {
+            "pid": os.getpid(),
+            "protocol": 1,
+            "uptime_s": round(time.time() - self.started, 1),
+            "ready": sum(1 for w in ws if w.state in ("idle", "busy")),
+            "configured_workers": self.cfg.workers,
+            "cores": self.cores,
+            "workers": [w.info() for w in ws],
+            "queue": {"waiting": len(self.queue), "capacity": self.cfg.queue_length},
+            "avg_frame_ms": round(self.avg_frame_s * 1e3, 1),
+            "stats": dict(self.stats),
+            "volumes": self.store.names(),
+            "volume_bytes": self.store.nbytes,
+            "addresses": [str(a) for a in self.addresses],
+        }
+        if memory:
+            pids = {"parent": os.getpid(), **{f"worker{w.wid}": w.pid for w in ws}}
+            tracker = _resource_tracker_pid()
+            if tracker:
+                pids["resource_tracker"] = tracker
+            st["memory"] = memstat.tree(pids)
+        return st
+
+    # ---- shutdown ---------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        if self._stopped is not None:
+            self._stopped.set()
+
+    async def serve_forever(self) -> None:
+        await self.start()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.request_stop)
+        try:
+            await self._stopped.wait()
+        finally:
+            await self.stop()
+
+    async def stop(self) -> None:
+        if self._closing:
+            return
+        self._closing = True
+        log.info("render server shutting down")
+        for srv in self._servers:
+            srv.close()
+        while self.queue:
+            req = self.queue.popleft()
+            if not req.future.done():
+                req.future.set_result(Message(MsgType.ERROR, {"code": "shutting_down", "message": "render server is shutting down"}))
+        for w in list(self.workers.values()):
+            w.writer.close()  # EOF on its channel: the worker exits
+        deadline = time.monotonic() + 3.0
+        for w in list(self.workers.values()):
+            while time.monotonic() < deadline:
+                try:
+                    done, _ = os.waitpid(w.pid, os.WNOHANG)
+                except ChildProcessError:
+                    break
+                if done:
+                    break
+                await asyncio.sleep(0.02)
+            else:
+                _kill(w.pid)
+        for t in list(self._tasks):
+            t.cancel()
+        for a in self.addresses:
+            if a.is_unix:
+                try:
+                    os.unlink(a.path)
+                except FileNotFoundError:
+                    pass
+        self.store.close()
+
+
+def _kill(pid: int) -> None:
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def _describe_status(status: int | None) -> str:
+    if status is None:
+        return "exit status unknown"
+    if os.WIFSIGNALED(status):
+        sig = os.WTERMSIG(status)
+        try:
+            name = signal.Signals(sig).name
+        except ValueError:
+            name = str(sig)
+        return f"killed by {name}"
+    return f"exit code {os.WEXITSTATUS(status)}"
+
+
+def _resource_tracker_pid() -> int | None:
+    try:
+        from multiprocessing import resource_tracker
+
+        return resource_tracker._resource_tracker._pid  # noqa: SLF001 - diagnostics only
+    except Exception:  # noqa: BLE001
+        return None
+
+
+def _prepare_socket_path(path: str) -> None:
+    """Create the socket's directory (0700) and remove a stale socket, but never steal a
+    live one (another render server answering there is an error)."""
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, mode=0o700, exist_ok=True)
+    if os.path.exists(path):
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            s.settimeout(1.0)
+            s.connect(path)
+        except OSError:
+            os.unlink(path)  # stale: nobody listens
+        else:
+            raise RuntimeError(f"another render server is already listening on {path}")
+        finally:
+            s.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m server`` / ``permweb render-server``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="permweb render-server", description="Persistent render server (forks render workers)")
+    add_server_options(ap)
+    ns = ap.parse_args(argv)
+    return run_from_args(ns)
+
+
+def add_server_options(ap, web: bool = False) -> None:
+    """Options shared by `permweb render-server` and `permweb serve` (defaults: PERMWEB_ settings)."""
+    ap.add_argument("--volume", action="append", dest="volumes", metavar="NAME_OR_PATH",
+                    help="volume to load (repeatable; default: PERMWEB_VOLUMES or mri_head)")
+    ap.add_argument("--workers", type=int, default=None, help="render workers (default: CPU count)")
+    ap.add_argument("--socket", default=None, help="Unix socket path of the render server")
+    ap.add_argument("--render-tcp", default=None, metavar="127.0.0.1:PORT", help="also/instead listen on TCP loopback")
+    ap.add_argument("--queue-length", type=int, default=None, help="requests that may wait before 'busy'")
+    ap.add_argument("--numba-threads", type=int, default=None, help="numba threads per job (0 = adaptive)")
+    ap.add_argument("--no-warmup", action="store_true", help="skip the per-worker JIT warm-up")
+    ap.add_argument("--log-level", default="INFO")
+
+
+def settings_from_args(ns):
+    from .config import Settings
+
+    keys = ("volumes", "workers", "socket", "render_tcp", "queue_length", "numba_threads", "host", "port")
+    over = {k: getattr(ns, k) for k in keys if getattr(ns, k, None) is not None}
+    if getattr(ns, "no_warmup", False):
+        over["warmup"] = False
+    return Settings(**over)
+
+
+def run_from_args(ns) -> int:
+    logging.basicConfig(level=ns.log_level.upper(), format="%(asctime)s %(name)s[%(process)d] %(levelname)s %(message)s")
+    try:
+        settings = settings_from_args(ns)
+        srv = RenderServer(ServerConfig.from_settings(settings))
+        srv.load_volumes()
+    except (ValueError, KeyError, RuntimeError, OSError) as e:
+        log.error("cannot start: %s", e)
+        return 2
+    try:
+        asyncio.run(srv.serve_forever())
+    except RuntimeError as e:
+        log.error("%s", e)
+        srv.store.close()
+        return 2
+    return 0

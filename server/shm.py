@@ -1,0 +1,148 @@
+"""Volumes in shared memory: each loaded volume is copied once into a POSIX shared-memory
+block (``multiprocessing.shared_memory``, i.e. a file in /dev/shm) owned by the render
+server's parent process; forked workers inherit the mapping (MAP_SHARED, so the pages are
+the same physical pages, not copy-on-write copies) and wrap it in a read-only ndarray view
+and a fresh :class:`renderer.volume.Volume` of their own (own derived-array cache).
+
+The parent keeps no other copy: after the copy into the block, the loaded array is dropped.
+The block names carry the server's pid (``permweb-<pid>-<i>``) so that leftovers are easy
+to attribute; the parent unlinks them on shutdown, and the multiprocessing resource
+tracker unlinks them if the parent is killed.
+
+A worker that is *spawned* rather than forked (not used now) could attach by name:
+``SharedVolume.attach(desc)`` rebuilds the view from the descriptor the parent publishes.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from multiprocessing import shared_memory
+
+import numpy as np
+
+from renderer.transfer import PRESETS, preset
+from renderer.volume import Volume
+
+
+@dataclass
+class SharedVolume:
+    """One volume's block, its ndarray view and the metadata a worker needs."""
+
+    name: str
+    shm: shared_memory.SharedMemory
+    shape: tuple[int, int, int]
+    dtype: str
+    spacing: tuple[float, float, float]
+    modality: str
+    stats: dict
+    owner: bool = True
+
+    @property
+    def array(self) -> np.ndarray:
+        a = np.ndarray(self.shape, dtype=np.dtype(self.dtype), buffer=self.shm.buf)
+        a.flags.writeable = False  # workers share it: nobody writes a voxel after start-up
+        return a
+
+    @property
+    def nbytes(self) -> int:
+        return int(np.prod(self.shape)) * np.dtype(self.dtype).itemsize
+
+    def volume(self) -> Volume:
+        """A Volume over the shared pages (no copy), with a private cache, for one process."""
+        v = Volume(self.array, self.spacing, name=self.name, modality=self.modality)
+        v._stats = dict(self.stats)  # computed once in the parent; Volume would recompute lazily
+        return v
+
+    def describe(self) -> dict:
+        """The public record: GET /api/v1/volumes is built from this."""
+        st = self.stats
+        presets = []
+        for p in PRESETS:
+            tf = preset(p, st["vmin"], st["vmax"], st)
+            presets.append({"name": p, "grey": tf.is_grey, "points": [list(r) for r in tf.points]})
+        return {
+            "name": self.name,
+            "shape": list(self.shape),
+            "dtype": self.dtype,
+            "spacing": list(self.spacing),
+            "modality": self.modality,
+            "value_range": [st["vmin"], st["vmax"]],
+            "percentiles": {k: v for k, v in st.items() if k.startswith("p")},
+            "nbytes": self.nbytes,
+            "shm": self.shm.name,
+            "presets": presets,
+        }
+
+    def descriptor(self) -> dict:
+        return {"name": self.name, "shm": self.shm.name, "shape": list(self.shape), "dtype": self.dtype,
+                "spacing": list(self.spacing), "modality": self.modality, "stats": self.stats}
+
+    @classmethod
+    def attach(cls, desc: dict) -> "SharedVolume":
+        shm = shared_memory.SharedMemory(name=desc["shm"], create=False, track=False) if _HAS_TRACK else \
+            shared_memory.SharedMemory(name=desc["shm"], create=False)
+        return cls(desc["name"], shm, tuple(desc["shape"]), desc["dtype"], tuple(desc["spacing"]),
+                   desc["modality"], desc["stats"], owner=False)
+
+    def close(self) -> None:
+        try:
+            self.shm.close()
+        except BufferError:
+            pass  # a view is still alive in this process; the mapping goes with the process
+        if self.owner:
+            try:
+                self.shm.unlink()
+            except FileNotFoundError:
+                pass
+
+
+_HAS_TRACK = "track" in shared_memory.SharedMemory.__init__.__code__.co_varnames
+
+
+def share(volume: Volume, index: int = 0) -> SharedVolume:
+    """Copy a loaded volume into a new shared-memory block (the only copy that stays)."""
+    a = np.ascontiguousarray(volume.data)
+    stats = dict(volume.stats)
+    shm = shared_memory.SharedMemory(name=f"permweb-{os.getpid()}-{index}", create=True, size=max(1, a.nbytes))
+    dst = np.ndarray(a.shape, dtype=a.dtype, buffer=shm.buf)
+    dst[...] = a
+    del dst
+    return SharedVolume(volume.name, shm, tuple(a.shape), a.dtype.str, tuple(volume.spacing), volume.modality, stats)
+
+
+class VolumeStore:
+    """The render server's volumes by name, each in shared memory once."""
+
+    def __init__(self):
+        self.volumes: dict[str, SharedVolume] = {}
+
+    def add(self, volume: Volume, name: str | None = None) -> SharedVolume:
+        name = name or volume.name
+        if name in self.volumes:
+            raise ValueError(f"volume {name!r} is loaded twice")
+        volume.name = name
+        sv = share(volume, len(self.volumes))
+        self.volumes[name] = sv
+        return sv
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.volumes
+
+    def __getitem__(self, name: str) -> SharedVolume:
+        return self.volumes[name]
+
+    def names(self) -> list[str]:
+        return list(self.volumes)
+
+    def describe(self) -> list[dict]:
+        return [v.describe() for v in self.volumes.values()]
+
+    @property
+    def nbytes(self) -> int:
+        return sum(v.nbytes for v in self.volumes.values())
+
+    def close(self) -> None:
+        for v in self.volumes.values():
+            v.close()
+        self.volumes.clear()

@@ -1,0 +1,232 @@
+"""A render worker: a process forked by the render server that renders one job at a time.
+
+Life of a worker:
+  1. ``run()`` is entered in the freshly forked child (see ``RenderServer._spawn``).  The
+     child has inherited the parent's shared-memory mappings of every volume; it wraps each
+     in a read-only ndarray view and its own :class:`renderer.volume.Volume` (so derived
+     arrays - gradient, classified volume - are cached per worker, in private memory).
+  2. It sets its numba thread count and **warms up**: it renders tiny synthetic volumes of
+     each loaded dtype through every kernel path (pre/post classification, shading, MIP,
+     MinIP, average), which loads the numba kernels from their on-disk cache (``cache=True``)
+     or compiles them once (seconds).  Read-only arrays are a distinct numba type, so the
+     warm-up arrays are read-only like the shared volumes.
+  3. It sends READY {pid, warmup_ms, threads, job_types} and then serves JOB messages from
+     its channel until EOF (the parent went away or is shutting down): then it exits.
+
+Job types (``JOBS``): the header's ``job`` names the handler.
+  frame   render one whole frame and encode it (PNG/GIF/NPY) *in the worker*, so encoding
+          is parallel across workers and only the small encoded image crosses the socket.
+  brick   (not yet: see ``register_job`` and the report) one brick task of a decomposed
+          frame; would return a Subframe (acc float32 + zfirst int32) as the payload.
+
+Numba threads: each job header may carry ``threads``; the server sets it to
+``max(1, cores // busy workers)`` at dispatch, so a lone request uses every core through
+the kernels' ``prange`` loops while W concurrent frames do not oversubscribe the cores
+(numba's static chunking makes oversubscription costly: a parallel loop waits for its
+slowest chunk).  A fixed count can be forced with ``PERMWEB_NUMBA_THREADS``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import sys
+import time
+import traceback
+from dataclasses import asdict
+from typing import Callable
+
+import numpy as np
+
+from .protocol import MsgType, recv_message, send_message
+
+#: job name -> handler(volumes, job header) -> (reply header, payload bytes)
+JOBS: dict[str, Callable[[dict, dict], tuple[dict, bytes]]] = {}
+
+
+def register_job(name: str):
+    def deco(fn):
+        JOBS[name] = fn
+        return fn
+    return deco
+
+
+class JobError(Exception):
+    """A job the worker refuses (bad parameters, unknown volume): reported, not a crash."""
+
+    def __init__(self, code: str, message: str, **extra):
+        super().__init__(message)
+        self.code, self.extra = code, extra
+
+
+def _set_threads(n: int | None) -> int:
+    import numba
+
+    top = numba.config.NUMBA_NUM_THREADS
+    n = top if not n else max(1, min(int(n), top))
+    if numba.get_num_threads() != n:
+        numba.set_num_threads(n)
+    return n
+
+
+@register_job("frame")
+def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
+    from renderer.image import encode
+    from renderer.pipeline import RenderParams, render
+
+    name = job.get("volume")
+    if name not in volumes:
+        raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
+    try:
+        params = RenderParams(**job.get("params", {}))
+    except (TypeError, ValueError) as e:
+        raise JobError("bad_params", str(e)) from None
+    threads = _set_threads(job.get("threads"))
+    t0 = time.perf_counter()
+    res = render(volumes[name], params)
+    t1 = time.perf_counter()
+    try:
+        data = encode(res.image, job.get("format", "png"), job.get("size"), grey=res.grey)
+    except ValueError as e:
+        raise JobError("bad_params", str(e)) from None
+    t2 = time.perf_counter()
+    header = {
+        "id": job.get("id"),
+        "job": "frame",
+        "pid": os.getpid(),
+        "threads": threads,
+        "render_ms": round(res.total_ms, 3),
+        "frame_ms": round((t1 - t0) * 1e3, 3),
+        "encode_ms": round((t2 - t1) * 1e3, 3),
+        "stages": [asdict(s) for s in res.stages],
+        "stages_header": res.stages_header(),
+        "native_shape": list(res.image.shape[:2]),
+        "grey": bool(res.grey),
+        "format": job.get("format", "png"),
+        "bytes": len(data),
+    }
+    return header, data
+
+
+# ---- warm-up ----------------------------------------------------------------------------
+
+#: (mode, classification, shading) combinations that reach every compiled kernel path.
+WARMUP_PATHS = (
+    ("composite", "pre", False),
+    ("composite", "pre", True),
+    ("composite", "post", False),
+    ("composite", "post", True),
+    ("mip", "pre", False),
+    ("minip", "pre", False),
+    ("average", "pre", False),
+)
+
+
+def _warm_volume(dtype: np.dtype):
+    from renderer.phantoms import sphere
+    from renderer.volume import Volume
+
+    a = sphere(12)[0]
+    a = (a * 200.0 if dtype.kind in "iu" else a).astype(dtype)
+    a.flags.writeable = False
+    return Volume(a, name=f"warmup-{dtype}")
+
+
+def warm_up(volumes: dict) -> float:
+    """Run every kernel path once per loaded dtype; returns the milliseconds it took."""
+    from renderer.image import encode
+    from renderer.pipeline import RenderParams, render
+
+    t0 = time.perf_counter()
+    for dt in sorted({v.data.dtype.str for v in volumes.values()}):
+        vol = _warm_volume(np.dtype(dt))
+        for mode, cls, shading in WARMUP_PATHS:
+            for filt in ("trilinear", "zoh"):
+                res = render(vol, RenderParams(rx=20.0, ry=30.0, mode=mode, classification=cls, shading=shading, filter=filt))
+        encode(res.image, "png", 16, res.grey)
+        encode(res.image, "gif", 16, res.grey)
+    return (time.perf_counter() - t0) * 1e3
+
+
+# ---- the process ------------------------------------------------------------------------
+
+
+def after_fork(keep_fds: set[int]) -> None:
+    """In the child: drop what belongs to the parent's event loop and its clients.
+
+    The child inherits copies of every socket the parent has open (listening sockets,
+    client connections, the other workers' channels, the event loop's epoll and self-pipe).
+    Holding a client's socket open would hide the client's EOF from the parent, and holding
+    another worker's channel would hide that worker's death, so every inherited socket,
+    pipe and anonymous inode except ``keep_fds`` is closed.  Regular files and the
+    /dev/shm blocks stay (mmap keeps its own descriptor).  The child never returns to the
+    parent's event loop: it leaves with ``os._exit``.
+    """
+    try:
+        signal.set_wakeup_fd(-1)
+    except (ValueError, OSError):
+        pass
+    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
+        signal.signal(sig, signal.SIG_DFL)
+    # Ctrl-C in a terminal reaches the whole process group; the parent shuts workers down.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in os.listdir("/proc/self/fd"):
+        fd = int(name)
+        if fd <= 2 or fd in keep_fds:
+            continue
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith(("socket:", "pipe:", "anon_inode:")):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def run(chan: socket.socket, shared: dict, threads: int | None = None, warmup: bool = True) -> None:
+    """The worker's main loop; never returns (exits the process)."""
+    code = 0
+    try:
+        code = _serve(chan, shared, threads, warmup)
+    except BaseException:  # noqa: BLE001 - a worker must never fall back into the parent's code
+        traceback.print_exc()
+        code = 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def _serve(chan: socket.socket, shared: dict, threads: int | None, warmup: bool) -> int:
+    chan.setblocking(True)
+    volumes = {name: sv.volume() for name, sv in shared.items()}
+    n = _set_threads(threads)
+    warm_ms = warm_up(volumes) if warmup else 0.0
+    send_message(chan, MsgType.READY, {"pid": os.getpid(), "warmup_ms": round(warm_ms, 1), "threads": n,
+                                       "job_types": sorted(JOBS)})
+    while True:
+        msg = recv_message(chan)
+        if msg is None:
+            return 0
+        if msg.type != MsgType.JOB:
+            send_message(chan, MsgType.FAIL, {"code": "protocol", "message": f"worker expects JOB, got {msg.type.name}"})
+            continue
+        job = msg.header
+        handler = JOBS.get(job.get("job"))
+        try:
+            if handler is None:
+                raise JobError("bad_job", f"job type {job.get('job')!r} unknown; this worker runs {', '.join(sorted(JOBS))}")
+            header, payload = handler(volumes, job)
+        except JobError as e:
+            send_message(chan, MsgType.FAIL, {"id": job.get("id"), "code": e.code, "message": str(e), **e.extra})
+        except Exception as e:  # noqa: BLE001 - a failed render must not take the worker down
+            traceback.print_exc()
+            send_message(chan, MsgType.FAIL, {"id": job.get("id"), "code": "render_error",
+                                              "message": f"{type(e).__name__}: {e}"})
+        else:
+            send_message(chan, MsgType.DONE, header, payload)

@@ -1,0 +1,1 @@
+"""The versioned JSON/image API (mounted at /api/v1) and the health routes."""

@@ -1,0 +1,9 @@
+"""The /api/v1 router: one module per resource under web/api/routes."""
+
+from fastapi import APIRouter
+
+from web.api.routes import render, volumes
+
+api_router = APIRouter()
+api_router.include_router(render.router)
+api_router.include_router(volumes.router)

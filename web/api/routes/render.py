@@ -1,0 +1,87 @@
+"""GET and POST /api/v1/render -> image/png or image/gif.
+
+Both take the same fields (:class:`web.models.RenderRequest`): GET as query parameters,
+POST as a JSON object.  The answer carries
+  X-Render-Ms    the renderer's own time for the frame (sum of its stages)
+  X-Stages       which stages ran / were cached / were skipped ("gradient=skipped, ...")
+  X-Workers      how many render workers took part (1 for a whole frame, more for bricks)
+and, for diagnostics, X-Encode-Ms, X-Queue-Ms (waiting for a worker), X-Server-Ms (time
+inside the render server), X-Worker-Pids, X-Native-Size (the render's own rows x cols).
+
+While the render is pending the route also waits for the HTTP client's disconnect; if
+the client goes first the render-server call is cancelled, which closes its socket, and
+the render server drops the job if it has not started it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response
+
+from renderer.image import media_type
+from web.api.deps import ClientDep, SettingsDep
+from web.errors import field_error, unprocessable
+from web.models import RenderRequest
+
+router = APIRouter(tags=["render"])
+
+IMAGE_RESPONSES = {
+    200: {"content": {"image/png": {}, "image/gif": {}}, "description": "the rendered image"},
+    404: {"description": "unknown volume"},
+    422: {"description": "a parameter is invalid; `detail[].field` names it and `allowed` says what it accepts"},
+    503: {"description": "render server unreachable or busy (Retry-After)"},
+}
+
+
+async def _until_disconnected(request: Request) -> None:
+    while True:
+        msg = await request.receive()
+        if msg["type"] == "http.disconnect":
+            return
+
+
+async def render_response(request: Request, q: RenderRequest, client, settings, where: str) -> Response:
+    if q.size is not None and q.size > settings.max_size:
+        return unprocessable([field_error("size", f"Input should be less than or equal to {settings.max_size}",
+                                          "less_than_equal", where, q.size)])
+    header = {"volume": q.volume, "params": q.render_params(), "format": q.format, "size": q.size}
+    call = asyncio.ensure_future(client.render(header))
+    gone = asyncio.ensure_future(_until_disconnected(request))
+    try:
+        await asyncio.wait({call, gone}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        gone.cancel()
+        if not call.done():
+            call.cancel()  # the client left: closing the socket tells the render server
+            with contextlib.suppress(asyncio.CancelledError):
+                await call
+    if call.cancelled():
+        return Response(status_code=499)  # nobody is listening any more
+    m = call.result()  # raises RenderServerBusy / RenderFailed / RenderServerUnavailable -> errors.py
+    h = m.header
+    rows, cols = h.get("native_shape", [0, 0])
+    headers = {
+        "X-Render-Ms": f"{h.get('render_ms', 0):.3f}",
+        "X-Stages": h.get("stages_header", ""),
+        "X-Workers": str(h.get("workers", 1)),
+        "X-Worker-Pids": ",".join(str(p) for p in h.get("worker_pids", [])),
+        "X-Encode-Ms": f"{h.get('encode_ms', 0):.3f}",
+        "X-Queue-Ms": f"{h.get('queue_ms', 0):.3f}",
+        "X-Server-Ms": f"{h.get('server_ms', 0):.3f}",
+        "X-Native-Size": f"{rows}x{cols}",
+        "Cache-Control": "no-store",
+    }
+    return Response(content=m.payload, media_type=media_type(q.format), headers=headers)
+
+
+@router.get("/render", responses=IMAGE_RESPONSES, response_class=Response, summary="Render (query parameters)")
+async def render_get(request: Request, q: Annotated[RenderRequest, Query()], client: ClientDep, settings: SettingsDep):
+    return await render_response(request, q, client, settings, "query")
+
+
+@router.post("/render", responses=IMAGE_RESPONSES, response_class=Response, summary="Render (JSON body)")
+async def render_post(request: Request, q: RenderRequest, client: ClientDep, settings: SettingsDep):
+    return await render_response(request, q, client, settings, "body")

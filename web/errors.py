@@ -1,0 +1,99 @@
+"""Error responses: always JSON with a human message, never a traceback.
+
+422  a parameter is out of range, not one of its choices, or unknown: ``detail`` is
+     FastAPI's list of errors, each extended with ``field`` (the parameter's name) and
+     ``allowed`` (its choices, or {min, max, min_exclusive}); ``message`` sums them up.
+404  unknown volume (``allowed`` lists the loaded ones).
+503  render server unreachable or busy (busy adds Retry-After).
+504  the render took longer than the render server's limit.
+500  the renderer failed on a valid request (the render server keeps serving).
+"""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from web.client import RenderFailed, RenderServerBusy, RenderServerUnavailable
+from web.models import RenderRequest, allowed_values
+
+log = logging.getLogger("permweb.web")
+
+_LOC_ROOTS = ("query", "body", "path", "header")
+
+
+def field_error(field: str | None, msg: str, typ: str = "value_error", where: str = "query", value=None) -> dict:
+    item = {"loc": [where] + ([field] if field else []), "msg": msg, "type": typ, "field": field}
+    if value is not None:
+        item["input"] = value
+    allowed = allowed_values(field) if field else None
+    if allowed is not None:
+        item["allowed"] = allowed
+    return item
+
+
+def unprocessable(errors: list[dict]) -> JSONResponse:
+    message = "; ".join(f"{e['field']}: {e['msg']}" if e.get("field") else e["msg"] for e in errors)
+    return JSONResponse(status_code=422, content=jsonable_encoder({"detail": errors, "message": message}))
+
+
+async def validation_handler(request: Request, exc: RequestValidationError) -> JSONResponse:
+    errors = []
+    for e in exc.errors():
+        loc = list(e.get("loc", ()))
+        field = next((str(x) for x in reversed(loc) if isinstance(x, str) and x not in _LOC_ROOTS), None)
+        item = {"loc": loc, "msg": e.get("msg", "invalid"), "type": e.get("type", "value_error"), "field": field}
+        if "input" in e and isinstance(e["input"], (str, int, float, bool)):
+            item["input"] = e["input"]
+        if e.get("type") == "extra_forbidden":
+            item["msg"] = f"unknown parameter {field!r}"
+            item["allowed"] = list(RenderRequest.model_fields)
+        else:
+            allowed = allowed_values(field) if field else None
+            if allowed is not None:
+                item["allowed"] = allowed
+        errors.append(item)
+    return unprocessable(errors)
+
+
+def unavailable(message: str, retry_after: int = 1) -> JSONResponse:
+    return JSONResponse(status_code=503, content={"detail": message}, headers={"Retry-After": str(retry_after)})
+
+
+def render_failed_response(exc: RenderFailed, where: str = "query", retry_after: int = 1) -> JSONResponse:
+    h = exc.header
+    code = exc.code
+    if code == "unknown_volume":
+        return JSONResponse(status_code=404, content={"detail": h.get("message"), "field": "volume", "allowed": h.get("allowed", [])})
+    if code == "bad_params":
+        return unprocessable([field_error(h.get("field"), h.get("message", "invalid"), where=where)])
+    if code == "timeout":
+        return JSONResponse(status_code=504, content={"detail": h.get("message")})
+    if code in ("worker_crashed", "shutting_down"):
+        return unavailable(h.get("message", code), retry_after)
+    return JSONResponse(status_code=500, content={"detail": f"render failed: {h.get('message', code)}", "code": code})
+
+
+def install(app: FastAPI) -> None:
+    app.add_exception_handler(RequestValidationError, validation_handler)
+
+    @app.exception_handler(RenderServerUnavailable)
+    async def _unavailable(request: Request, exc: RenderServerUnavailable):
+        return unavailable(str(exc), request.app.state.settings.retry_after)
+
+    @app.exception_handler(RenderServerBusy)
+    async def _busy(request: Request, exc: RenderServerBusy):
+        return unavailable(f"render server busy: {exc}; retry later", max(exc.retry_after, request.app.state.settings.retry_after))
+
+    @app.exception_handler(RenderFailed)
+    async def _failed(request: Request, exc: RenderFailed):
+        return render_failed_response(exc, "body" if request.method == "POST" else "query", request.app.state.settings.retry_after)
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception):
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})

@@ -1,0 +1,63 @@
+"""The web tier's app factory (structure after the FastAPI full-stack template backend).
+
+  server/config.py     Settings (pydantic-settings, PERMWEB_ prefix), shared with the render server
+  web/api/deps.py      SettingsDep, ClientDep (from app.state)
+  web/api/main.py      the /api/v1 router; resources in web/api/routes/{render,volumes}.py
+  web/api/routes/health.py   /health (liveness), /health/render (render-server readiness)
+  web/pages.py         GET / (the form); web/templates, web/static
+  web/errors.py        422 / 404 / 503 / 504 / 500 as JSON with messages, never tracebacks
+  web/client.py        the asyncio render-server client (Unix socket or TCP loopback)
+
+The lifespan creates the client; it holds no connection (one per request), so the web
+tier starts and answers /health even while the render server is down (503 elsewhere).
+Run with ``permweb web`` / ``permweb serve``, or ``uvicorn --factory web.main:create_app``.
+"""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+from importlib import resources
+
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+
+from server.config import Settings, get_settings
+from web import errors, pages
+from web.api.main import api_router
+from web.api.routes import health
+from web.client import RenderClient, RenderServerUnavailable
+
+log = logging.getLogger("permweb.web")
+API_PREFIX = "/api/v1"
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        client: RenderClient = app.state.client
+        try:  # not fatal: the render server may start later (docker-compose, permweb serve)
+            st = await client.status()
+            log.info("render server %s: %d of %d workers ready", client.address, st.get("ready", 0), st.get("configured_workers", 0))
+        except RenderServerUnavailable as e:
+            log.warning("%s; renders answer 503 until it is up", e)
+        yield
+
+    app = FastAPI(
+        title="PermWeb",
+        summary="Remote volume rendering by permutation warping",
+        description="Renders CT/MRI volumes on the server (render server with forked workers) and answers "
+                    "PNG or GIF. Parameters are the renderer's own (same names as `permweb render`).",
+        version="0.1.0",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.client = RenderClient(settings.render_address, timeout=settings.client_timeout)
+    errors.install(app)
+    app.include_router(api_router, prefix=API_PREFIX)
+    app.include_router(health.router)
+    app.include_router(pages.router)
+    app.mount("/static", StaticFiles(directory=str(resources.files("web") / "static")), name="static")
+    return app

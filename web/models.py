@@ -1,0 +1,148 @@
+"""The API's request model, generated from the renderer so no parameter is typed twice.
+
+``RenderRequest`` = every field of :class:`renderer.pipeline.RenderParams` (same name, same
+default), typed from the registries: a name in ``PARAM_CHOICES`` becomes a ``Literal`` of
+exactly those choices, a name in ``PARAM_RANGES`` a number with those bounds, a ``bool`` a
+bool; angles are any finite float.  A field the renderer adds later (``octree_threshold``,
+when renderer/octree.py lands) appears in the API, the form and the CLI without an edit
+here, provided it is a bool, a number or a registered choice.
+
+Service-level fields added here: ``volume`` (a loaded volume's name), ``size`` (longer side
+of the image in pixels, 16..2048; default: the native render size) and ``format``
+(png | gif).  Unknown field names are rejected (``extra="forbid"``): a typo such as
+``rotx=30`` is a 422, not a silently ignored parameter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+
+from renderer.image import MAX_SIZE
+from renderer.pipeline import PARAM_CHOICES, PARAM_RANGES, RenderParams
+
+#: Formats the web API serves (the CLI and the render server also write .npy).
+API_FORMATS = ("png", "gif")
+DEFAULT_VOLUME = "mri_head"
+MIN_SIZE = 16
+
+#: Human labels for the form; optional (a field without one shows its name).
+LABELS = {
+    "rx": "rotate x (deg)", "ry": "rotate y (deg)", "rz": "rotate z (deg)",
+    "mode": "projection mode", "filter": "reconstruction filter", "classification": "classification order",
+    "tf": "transfer function", "shading": "shading", "gradient": "gradient operator",
+    "ka": "ambient ka", "kd": "diffuse kd", "ks": "specular ks", "shininess": "shininess",
+    "ert": "early ray termination opacity", "sampling": "samples per voxel",
+    "octree_threshold": "octree threshold", "volume": "volume", "size": "image size (px)", "format": "format",
+}
+#: Fields the form tucks into an "advanced" section (everything else is shown).
+ADVANCED = frozenset({"gradient", "ka", "kd", "ks", "shininess", "ert", "sampling"})
+
+
+def _type_name(t) -> str:
+    if isinstance(t, str):
+        return t.replace(" ", "")
+    return getattr(t, "__name__", str(t))
+
+
+def render_param_names() -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(RenderParams) if _field_spec(f) is not None)
+
+
+def _field_spec(f: dataclasses.Field):
+    """(annotation, FieldInfo) for one RenderParams field, or None if it has no API form."""
+    name, default, tn = f.name, f.default, _type_name(f.type)
+    desc = LABELS.get(name, name)
+    if name in PARAM_CHOICES:
+        choices = tuple(PARAM_CHOICES[name])
+        return Literal[choices], Field(default, description=f"{desc}: one of {', '.join(map(str, choices))}")
+    if tn == "bool":
+        return bool, Field(default, description=desc)
+    if tn in ("float", "int", "int|float", "float|int"):
+        kw: dict = {}
+        if name in PARAM_RANGES:
+            lo, hi, lo_exclusive = PARAM_RANGES[name]
+            if lo is not None:
+                kw["gt" if lo_exclusive else "ge"] = lo
+            if hi is not None:
+                kw["le"] = hi
+            desc += f" in {'(' if lo_exclusive else '['}{lo:g}, {hi:g}]" if lo is not None and hi is not None else ""
+        if tn == "int":
+            return int, Field(default, description=desc, **kw)
+        return float, Field(default, description=desc, allow_inf_nan=False, **kw)
+    return None  # e.g. a TransferFunction object: not expressible as a query parameter
+
+
+def _fields() -> dict:
+    out: dict = {
+        "volume": (str, Field(DEFAULT_VOLUME, min_length=1, max_length=256,
+                              description="name of a loaded volume (GET /api/v1/volumes)")),
+    }
+    for f in dataclasses.fields(RenderParams):
+        spec = _field_spec(f)
+        if spec is not None:
+            out[f.name] = spec
+    out["size"] = (typing.Optional[int], Field(None, ge=MIN_SIZE, le=MAX_SIZE,
+                                               description=f"longer image side in pixels [{MIN_SIZE}, {MAX_SIZE}]; default native"))
+    out["format"] = (Literal[API_FORMATS], Field("png", description="png or gif"))
+    return out
+
+
+class _Base(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _blank_is_default(cls, data):
+        """An empty form field (``size=``) means "the default", as a browser sends it."""
+        if isinstance(data, dict):
+            return {k: v for k, v in data.items() if v != ""}
+        return data
+
+    def render_params(self) -> dict:
+        """The RenderParams keyword arguments (JSON-safe) for the render server."""
+        return {n: getattr(self, n) for n in render_param_names()}
+
+    def to_render_params(self) -> RenderParams:
+        return RenderParams(**self.render_params())
+
+
+RenderRequest: type[_Base] = create_model("RenderRequest", __base__=_Base, __doc__="A render: RenderParams fields + volume, size, format.",
+                                          **_fields())
+
+
+def allowed_values(name: str):
+    """What a field accepts, for error messages and the form: a list of choices, a range
+    dict {min, max, min_exclusive}, or None."""
+    if name in PARAM_CHOICES:
+        return list(PARAM_CHOICES[name])
+    if name == "format":
+        return list(API_FORMATS)
+    if name == "size":
+        return {"min": MIN_SIZE, "max": MAX_SIZE, "min_exclusive": False}
+    if name in PARAM_RANGES:
+        lo, hi, ex = PARAM_RANGES[name]
+        return {"min": lo, "max": hi, "min_exclusive": ex}
+    f = RenderRequest.model_fields.get(name)
+    if f is not None and f.annotation is bool:
+        return [True, False]
+    return None
+
+
+class VolumeInfo(BaseModel):
+    name: str
+    shape: list[int] = Field(description="[z, y, x]")
+    dtype: str
+    spacing: list[float] = Field(description="(dz, dy, dx) in mm")
+    modality: str
+    value_range: list[float]
+    percentiles: dict[str, float]
+    nbytes: int
+    presets: list[dict] = Field(description="transfer-function presets placed for this volume")
+
+
+class VolumeList(BaseModel):
+    volumes: list[VolumeInfo]

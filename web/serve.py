@@ -1,0 +1,119 @@
+"""``permweb serve`` (render server + web tier), ``permweb web`` (web tier only) and
+``permweb status`` (ask the render server; the docker-compose health check).
+
+``serve`` starts the render server as a child process (``python -m server`` with the same
+settings), waits until its socket answers, then runs uvicorn in this process; when uvicorn
+stops (Ctrl-C, SIGTERM) the render server is stopped too.  Two processes rather than one
+because the render server forks workers and must not carry uvicorn's event loop, sockets
+and threads into them.  The web tier does not wait for the workers' JIT warm-up: renders
+queue until a worker is ready, and /health/render tells when that is.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import subprocess
+import sys
+import time
+
+from server.config import Settings
+from server.protocol import Address, MsgType, ProtocolError, request
+
+log = logging.getLogger("permweb.serve")
+
+
+def render_server_command(s: Settings) -> list[str]:
+    cmd = [sys.executable, "-m", "server", "--socket", s.socket, "--workers", str(s.workers),
+           "--queue-length", str(s.queue_length), "--numba-threads", str(s.numba_threads)]
+    for v in s.volumes:
+        cmd += ["--volume", v]
+    if s.render_tcp:
+        cmd += ["--render-tcp", s.render_tcp]
+    if not s.warmup:
+        cmd.append("--no-warmup")
+    return cmd
+
+
+def probe(address: Address, timeout: float = 2.0) -> dict | None:
+    """The render server's STATUS, or None if it does not answer."""
+    try:
+        m = request(address, MsgType.STATUS, {}, timeout=timeout)
+    except (OSError, ProtocolError):
+        return None
+    return m.header if m.type == MsgType.STATUS_REPLY else None
+
+
+def wait_listening(address: Address, proc: subprocess.Popen | None = None, timeout: float = 120.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"render server exited with code {proc.returncode} during start-up")
+        st = probe(address)
+        if st is not None:
+            return st
+        time.sleep(0.1)
+    raise RuntimeError(f"render server did not answer on {address} within {timeout:g} s")
+
+
+def run_web(s: Settings, log_level: str = "info") -> None:
+    import uvicorn
+
+    from web.main import create_app
+
+    if s.host not in ("127.0.0.1", "::1", "localhost"):
+        log.warning("web tier binds %s, not loopback: it is reachable from other machines", s.host)
+    config = uvicorn.Config(create_app(s), host=s.host, port=s.port, log_level=log_level.lower(),
+                            timeout_graceful_shutdown=5)
+    uvicorn.Server(config).run()
+
+
+def serve(s: Settings, log_level: str = "info") -> int:
+    proc = subprocess.Popen(render_server_command(s))
+    try:
+        try:
+            wait_listening(Address.parse(s.render_address), proc)
+        except RuntimeError as e:
+            print(f"permweb serve: {e}", file=sys.stderr)
+            return 2
+        print(f"permweb serve: render server pid {proc.pid} on {s.render_address}; "
+              f"web tier on http://{s.host}:{s.port}/", file=sys.stderr, flush=True)
+        run_web(s, log_level)
+        return 0
+    finally:
+        stop_process(proc)
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def status(address: Address, memory: bool = False, as_json: bool = False) -> int:
+    """Exit 0 when at least one worker is warmed up, 1 while starting, 2 if unreachable."""
+    try:
+        m = request(address, MsgType.STATUS, {"memory": memory}, timeout=10.0)
+    except (OSError, ProtocolError) as e:
+        print(f"permweb status: render server at {address} unreachable: {e}", file=sys.stderr)
+        return 2
+    st = m.header
+    if as_json:
+        print(json.dumps(st, indent=2))
+    else:
+        print(f"render server pid {st['pid']} on {', '.join(st['addresses'])}: {st['ready']}/{st['configured_workers']} "
+              f"workers ready, queue {st['queue']['waiting']}/{st['queue']['capacity']}, volumes {', '.join(st['volumes'])}")
+        for w in st["workers"]:
+            print(f"  worker {w['id']} pid {w['pid']} {w['state']}, {w['jobs']} jobs, warm-up {w['warmup_ms']} ms")
+        if memory and "memory" in st:
+            mem = st["memory"]
+            for label, r in mem["processes"].items():
+                print(f"  {label:16s} pid {r['pid']:>7}  RSS {r['rss'] / 2**20:7.1f} MiB  PSS {r['pss'] / 2**20:7.1f} MiB"
+                      f"  shm mapped {r['shm_rss'] / 2**20:5.1f} MiB")
+            print(f"  total            RSS {mem['total_rss'] / 2**20:.1f} MiB, PSS {mem['total_pss'] / 2**20:.1f} MiB")
+    return 0 if st.get("ready", 0) > 0 else 1
