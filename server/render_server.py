@@ -154,6 +154,7 @@ class RenderServer:
         self._tasks: set[asyncio.Task] = set()
         self._crash_times: collections.deque[float] = collections.deque(maxlen=10)
         self._closing = False
+        self._unspawned = 0
         self._stopped: asyncio.Event | None = None
         self.addresses: list[Address] = []
 
@@ -175,8 +176,12 @@ class RenderServer:
         self._stopped = asyncio.Event()
         if not self.store.volumes:
             self.load_volumes()
-        for _ in range(self.cfg.workers):
-            await self._spawn()
+        # Staggered start: the first worker warms up alone (compiling any kernel whose
+        # numba cache is stale and writing the cache); the others are forked when it is
+        # ready and then load the kernels from the cache in well under a second, instead
+        # of W processes compiling the same kernels at once on the same cores.
+        self._unspawned = self.cfg.workers - 1
+        await self._spawn()
         if self.cfg.socket:
             path = self.cfg.socket
             _prepare_socket_path(path)
@@ -231,6 +236,9 @@ class RenderServer:
                     w.job_types = tuple(m.header.get("job_types", ("frame",)))
                     log.info("worker %d (pid %d) ready after %.0f ms warm-up", w.wid, w.pid, w.warmup_ms or 0)
                     self._pump()
+                    while self._unspawned > 0 and not self._closing:
+                        self._unspawned -= 1
+                        await self._spawn()
                 elif m.type in (MsgType.DONE, MsgType.FAIL):
                     self._job_finished(w, m)
                 else:
@@ -506,6 +514,7 @@ class RenderServer:
             "uptime_s": round(time.time() - self.started, 1),
             "ready": sum(1 for w in ws if w.state in ("idle", "busy")),
             "configured_workers": self.cfg.workers,
+            "unspawned": self._unspawned,
             "cores": self.cores,
             "workers": [w.info() for w in ws],
             "queue": {"waiting": len(self.queue), "capacity": self.cfg.queue_length},

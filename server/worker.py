@@ -28,6 +28,8 @@ slowest chunk).  A fixed count can be forced with ``PERMWEB_NUMBA_THREADS``.
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import os
 import signal
 import socket
@@ -127,10 +129,21 @@ def _warm_volume(dtype: np.dtype):
     from renderer.phantoms import sphere
     from renderer.volume import Volume
 
-    a = sphere(12)[0]
+    a = sphere(24)[0]  # 24^3: with 8^3 octree leaves the corner leaves are empty
     a = (a * 200.0 if dtype.kind in "iu" else a).astype(dtype)
     a.flags.writeable = False
     return Volume(a, name=f"warmup-{dtype}")
+
+
+def _variants() -> list[dict]:
+    """Extra parameter sets for kernels behind a switch (the octree, once it exists)."""
+    from renderer.pipeline import PARAM_CHOICES, RenderParams
+
+    names = {f.name for f in dataclasses.fields(RenderParams)}
+    out = [{}]
+    if "octree" in names and "on" in PARAM_CHOICES.get("octree", ()):
+        out.append({"octree": "on"})
+    return out
 
 
 def warm_up(volumes: dict) -> float:
@@ -139,11 +152,15 @@ def warm_up(volumes: dict) -> float:
     from renderer.pipeline import RenderParams, render
 
     t0 = time.perf_counter()
+    variants = _variants()
     for dt in sorted({v.data.dtype.str for v in volumes.values()}):
         vol = _warm_volume(np.dtype(dt))
         for mode, cls, shading in WARMUP_PATHS:
-            for filt in ("trilinear", "zoh"):
-                res = render(vol, RenderParams(rx=20.0, ry=30.0, mode=mode, classification=cls, shading=shading, filter=filt))
+            for filt, extra in itertools.product(("trilinear", "zoh"), variants):
+                if extra and mode != "composite":
+                    continue
+                res = render(vol, RenderParams(rx=20.0, ry=30.0, mode=mode, classification=cls, shading=shading,
+                                               filter=filt, **extra))
         encode(res.image, "png", 16, res.grey)
         encode(res.image, "gif", 16, res.grey)
     return (time.perf_counter() - t0) * 1e3
