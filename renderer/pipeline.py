@@ -7,6 +7,8 @@ Stage record (``RenderResult.stages``), in pipeline order:
                   skipped for MIP / MinIP / average, which show the raw scalar
   shade           composite + pre + shading: per frame (the headlight moves with the view);
                   composite + post + shading: done per sample inside the warp; else skipped
+  octree          composite mode only; built per (region, TF, step, threshold) and cached;
+                  not used where it cannot pay (fewer than 10 % empty leaves) unless forced
   warp_composite  the permutation warp with resampling and front-to-back compositing
   finish          accumulators -> RGBA image
 Each record says ran / cached / skipped, the milliseconds, and why.
@@ -21,7 +23,8 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from . import classify as classify_stage
-from . import composite, shade as shade_stage
+from . import composite, octree as octree_stage, shade as shade_stage
+from ._kernels import pps, pps_ref
 from ._kernels.raycast import MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE
 from .gradient import GRADIENTS, gradient
 from .transfer import PRESETS, TransferFunction, preset
@@ -40,6 +43,7 @@ PARAM_CHOICES = {
     "classification": CLASSIFICATIONS,
     "gradient": GRADIENTS,
     "tf": PRESETS,
+    "octree": octree_stage.OCTREE_MODES,
 }
 #: Numeric parameters: (minimum, maximum, minimum is exclusive).  Angles are any finite number.
 PARAM_RANGES = {
@@ -49,6 +53,7 @@ PARAM_RANGES = {
     "kd": (0.0, 1.0, False),
     "ks": (0.0, 1.0, False),
     "shininess": (1.0, 256.0, False),
+    "octree_threshold": (0.0, 255.0, False),
 }
 
 
@@ -71,6 +76,8 @@ class RenderParams:
     shininess: float = 20.0
     ert: float = 1.0
     sampling: float = 1.0
+    octree: str = "auto"
+    octree_threshold: float = 0.0
 
     def __post_init__(self) -> None:
         View(self.rx, self.ry, self.rz)  # validates the angles
@@ -87,6 +94,9 @@ class RenderParams:
         if not (isinstance(self.sampling, (int, float)) and math.isfinite(self.sampling) and 0.25 <= self.sampling <= 4.0):
             raise ValueError(f"sampling must be in [0.25, 4], got {self.sampling!r}")
         shade_stage.Lighting(self.ka, self.kd, self.ks, self.shininess)
+        _choice("octree", self.octree, octree_stage.OCTREE_MODES)
+        if not (isinstance(self.octree_threshold, (int, float)) and 0.0 <= self.octree_threshold <= 255.0):
+            raise ValueError(f"octree_threshold must be in [0, 255], got {self.octree_threshold!r}")
 
     @property
     def view(self) -> View:
@@ -170,12 +180,13 @@ def resolve_tf(volume: Volume, tf) -> TransferFunction:
 
 @dataclass
 class FramePlan:
-    """What one frame needs, after deciding which stages run (shared with bricked renders)."""
+    """What one warp needs, after deciding which stages run (one brick or the whole volume)."""
 
     geom: Geometry
     mode: int
     filt: int
     data4: np.ndarray
+    data_off: tuple[int, int, int]  # x, y, z data index of data4[0, 0, 0]
     lut: np.ndarray | None
     lut_lo: float
     lut_scale: float
@@ -184,13 +195,40 @@ class FramePlan:
     lighting: shade_stage.Lighting
     ert: float
     grey: bool
+    tree: octree_stage.Octree | None
     stages: list[Stage]
 
 
-def prepare(volume: Volume, params: RenderParams, backend: str = "numba") -> FramePlan:
-    """Run the PPS stages the scene calls for and return what the warp needs."""
+def whole_region(volume: Volume) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+    """(start, stop) data index box (x, y, z) of the whole volume."""
+    return (0, 0, 0), tuple(volume.shape[::-1])  # type: ignore[return-value]
+
+
+def _slices(start, stop):
+    return (slice(start[2], stop[2]), slice(start[1], stop[1]), slice(start[0], stop[0]))
+
+
+def _region_gradient(volume: Volume, start, stop, operator: str) -> np.ndarray:
+    """Gradient of a region equal to the whole volume's there: computed with a one-voxel
+    ghost where the region has a neighbour, cropped after."""
+    n = volume.shape[::-1]
+    g0 = [max(0, a - 1) for a in start]
+    g1 = [min(m, b + 1) for b, m in zip(stop, n)]
+    g = gradient(volume.data[_slices(g0, g1)], volume.spacing, operator)
+    crop = tuple(slice(a - ga, a - ga + (b - a)) for a, b, ga in zip(start[::-1], stop[::-1], g0[::-1]))
+    return np.ascontiguousarray(g[crop])
+
+
+def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region=None, geom=None) -> FramePlan:
+    """Run the PPS stages the scene calls for on ``region`` (default: the whole volume)."""
     clock = _Clock()
-    geom = make_geometry(volume.shape, params.view, volume.spacing, params.sampling)
+    if geom is None:
+        geom = make_geometry(volume.shape, params.view, volume.spacing, params.sampling)
+    start, stop = whole_region(volume) if region is None else region
+    start, stop = tuple(int(a) for a in start), tuple(int(b) for b in stop)
+    whole = (start, stop) == whole_region(volume)
+    sl = _slices(start, stop)
+    rkey = (start, stop)
     step_ratio = 1.0 / params.sampling
     stages: list[Stage] = []
     composite_mode = params.mode == "composite"
@@ -199,15 +237,16 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba") -> Fra
     light = shade_stage.headlight(geom.R)
     lut, lut_lo, lut_scale = None, 0.0, 1.0
     grey = True
+    tree = None
     clock.lap()
 
     grad = None
     if needs_gradient:
-        key = ("gradient", params.gradient)
+        key = ("gradient", params.gradient, rkey)
         grad = volume.cache.get(key)
         status = "cached" if grad is not None else "ran"
         if grad is None:
-            grad = volume.cache.put(key, gradient(volume.data, volume.spacing, params.gradient))
+            grad = volume.cache.put(key, _region_gradient(volume, start, stop, params.gradient))
         stages.append(Stage("gradient", status, clock.lap(), f"{params.gradient} differences (shading on)"))
     else:
         why = "shading off" if composite_mode else f"mode {params.mode} needs no gradient"
@@ -216,14 +255,25 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba") -> Fra
     if not composite_mode:
         stages.append(Stage("classify", "skipped", 0.0, f"mode {params.mode} shows the raw scalar"))
         stages.append(Stage("shade", "skipped", 0.0, f"mode {params.mode} is unshaded"))
-        data4 = volume.data[..., None]
+        stages.append(Stage("octree", "skipped", 0.0, f"mode {params.mode} visits every sample"))
+        data4 = volume.data[sl][..., None]
         mode = MODE_CODES[params.mode]
         ert = 1.0
     else:
         tf = resolve_tf(volume, params.tf)
         grey = tf.is_grey
         if params.classification == "pre":
-            classified, cached = classify_stage.classify(volume, tf, step_ratio, backend)
+            if whole:
+                classified, cached = classify_stage.classify(volume, tf, step_ratio, backend)
+            else:
+                key = ("classified", tf.key, float(step_ratio), rkey)
+                classified = volume.cache.get(key)
+                cached = classified is not None
+                if not cached:
+                    lut_r, lo_r, sc_r = classify_stage.table(volume, tf, step_ratio)
+                    classified = np.empty(tuple(b - a for a, b in zip(start[::-1], stop[::-1])) + (4,), np.float32)
+                    (pps if backend == "numba" else pps_ref).classify(volume.data[sl], lut_r, lo_r, sc_r, classified)
+                    volume.cache.put(key, classified)
             stages.append(Stage("classify", "cached" if cached else "ran", clock.lap(), f"pre-classification, tf {tf.name}"))
             if params.shading:
                 data4 = shade_stage.shade(classified, grad, light, lighting, backend)
@@ -232,26 +282,70 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba") -> Fra
                 data4 = classified
                 stages.append(Stage("shade", "skipped", 0.0, "shading off"))
             mode = MODE_OVER_PRE
+            tree_src, tkey = classified, ("classified", tf.key, float(step_ratio))
         else:
             lut, lut_lo, lut_scale = classify_stage.table(volume, tf, step_ratio)
             stages.append(Stage("classify", "ran", clock.lap(), f"post-classification table, tf {tf.name}; per sample in the warp"))
             if params.shading:
-                key = ("scalar+gradient", params.gradient)
+                key = ("scalar+gradient", params.gradient, rkey)
                 data4 = volume.cache.get(key)
                 if data4 is None:
-                    data4 = np.concatenate([volume.data.astype(np.float32)[..., None], grad], axis=-1)
+                    data4 = np.concatenate([volume.data[sl].astype(np.float32)[..., None], grad], axis=-1)
                     volume.cache.put(key, data4)
                 stages.append(Stage("shade", "ran", clock.lap(), "per sample inside the warp (post-classification)"))
             else:
-                data4 = volume.data[..., None]
+                data4 = volume.data[sl][..., None]
                 stages.append(Stage("shade", "skipped", 0.0, "shading off"))
             mode = MODE_OVER_POST
+            tree_src, tkey = data4, ("post", tf.key, float(step_ratio), params.shading, params.gradient)
         ert = float(params.ert)
+        tree, stage = _octree(volume, params, tree_src, mode == MODE_OVER_PRE, lut, lut_lo, lut_scale, tkey + (rkey,), backend)
+        clock.lap()
+        stages.append(stage)
     return FramePlan(
-        geom, mode, FILTERS[params.filter], data4, lut, lut_lo, lut_scale,
+        geom, mode, FILTERS[params.filter], data4, start, lut, lut_lo, lut_scale,
         composite_mode and params.classification == "post" and params.shading,
-        light, lighting, ert, grey, stages,
+        light, lighting, ert, grey, tree, stages,
     )
+
+
+def _octree(volume, params, src, pre, lut, lut_lo, lut_scale, key, backend):
+    if params.octree == "off":
+        return None, Stage("octree", "skipped", 0.0, "octree off")
+    key = ("octree", params.octree_threshold) + key
+    t0 = time.perf_counter()
+    tree = volume.cache.get(key)
+    status = "cached"
+    if tree is None:
+        tree = octree_stage.build(src, params.octree_threshold, pre, lut, lut_lo, lut_scale, backend)
+        tree.build_ms = (time.perf_counter() - t0) * 1e3
+        volume.cache.put(key, tree)
+        status = "ran"
+    ms = (time.perf_counter() - t0) * 1e3
+    frac = tree.empty_fraction
+    detail = f"threshold {params.octree_threshold:g}/255, {100 * frac:.0f}% of leaves empty, built in {tree.build_ms:.1f} ms"
+    if params.octree == "auto" and frac < octree_stage.MIN_EMPTY_FRACTION:
+        return None, Stage("octree", "skipped", ms, f"cannot pay: {detail}")
+    return tree, Stage("octree", status, ms, f"used: {detail}")
+
+
+def render_plan(plan: FramePlan, lo=None, hi=None, backend: str = "numba", window=None):
+    """The warp + composite of one prepared plan over the owned virtual box [lo, hi)."""
+    return warp_composite(
+        plan.data4, plan.geom, plan.mode, plan.filt, lo=lo, hi=hi, lut=plan.lut, lut_lo=plan.lut_lo,
+        lut_scale=plan.lut_scale, shading=plan.shading_in_warp, light=plan.light,
+        lighting=plan.lighting, ert=plan.ert, window=window, data_off=plan.data_off, tree=plan.tree,
+        backend=backend,
+    )
+
+
+def warp_stage(plan: FramePlan, sub, ms: float, filter_name: str) -> Stage:
+    if plan.mode in (MODE_OVER_PRE, MODE_OVER_POST):
+        ert_note = f"early ray termination at alpha >= {plan.ert:g}"
+    else:
+        ert_note = "no early termination"
+    leap = f", {sub.leapt} screen voxels leapt by the octree" if plan.tree is not None else ""
+    return Stage("warp_composite", "ran", ms, f"{filter_name}, {sub.owned} samples{leap}, {ert_note}")
 
 
 def render(volume: Volume, params: RenderParams | None = None, backend: str = "numba", **kw) -> RenderResult:
@@ -268,15 +362,11 @@ def render(volume: Volume, params: RenderParams | None = None, backend: str = "n
         volume = Volume(np.asarray(volume))
     plan = prepare(volume, params, backend)
     clock = _Clock()
-    sub = warp_composite(
-        plan.data4, plan.geom, plan.mode, plan.filt, lut=plan.lut, lut_lo=plan.lut_lo,
-        lut_scale=plan.lut_scale, shading=plan.shading_in_warp, light=plan.light,
-        lighting=plan.lighting, ert=plan.ert, backend=backend,
-    )
+    sub = render_plan(plan, backend=backend)
     stages = plan.stages
-    ert_note = f"early ray termination at alpha >= {plan.ert:g}" if plan.mode in (MODE_OVER_PRE, MODE_OVER_POST) else "no early termination"
-    stages.append(Stage("warp_composite", "ran", clock.lap(), f"{params.filter}, {sub.owned} samples, {ert_note}"))
+    stages.append(warp_stage(plan, sub, clock.lap(), params.filter))
     st = volume.stats
     image = composite.finish(sub, plan.geom.image_shape, plan.mode, st["vmin"], st["vmax"])
     stages.append(Stage("finish", "ran", clock.lap(), "accumulators to RGBA"))
-    return RenderResult(image, stages, plan.geom, sub.owned, sub.visited, plan.grey, plan.ert)
+    return RenderResult(image, stages, plan.geom, sub.owned, sub.visited, plan.grey, plan.ert,
+                        {"leapt": sub.leapt, "octree_used": plan.tree is not None})

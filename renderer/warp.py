@@ -18,6 +18,7 @@ import numpy as np
 
 from ._kernels import raycast, raycast_ref
 from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
+from .octree import disabled
 from .view import PERM_MARGIN, Geometry
 
 FILTERS = {"zoh": FILTER_ZOH, "trilinear": FILTER_TRILINEAR}
@@ -31,8 +32,9 @@ class Subframe:
     zfirst: np.ndarray
     row0: int
     col0: int
-    owned: int
-    visited: int
+    owned: int  # samples taken (owned screen voxels that were resampled)
+    visited: int  # screen voxels whose ownership was tested
+    leapt: int = 0  # screen voxels skipped by the octree
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -68,19 +70,26 @@ def warp_composite(
     lighting=None,
     ert: float = 1.0,
     window=None,
+    data_off=(0, 0, 0),
+    tree=None,
     backend: str = "numba",
 ) -> Subframe:
     """Warp + composite the owned virtual box [lo, hi) (default: the whole volume).
 
     data4: [nz, ny, nx, C] (C = 4 premultiplied RGBA for pre-classification; 1 scalar or
-    4 = scalar + gradient for post-classification and the projection modes).
+    4 = scalar + gradient for post-classification and the projection modes), possibly a
+    sub-array starting at data index ``data_off`` (x, y, z); ``tree``: an
+    :class:`renderer.octree.Octree` over ``data4`` or None.
     """
+
     lo = np.zeros(3, np.int64) if lo is None else np.asarray(lo, dtype=np.int64)
     hi = geom.nv.astype(np.int64) if hi is None else np.asarray(hi, dtype=np.int64)
     r0, c0, rows, cols = screen_window(geom, lo, hi) if window is None else window
     acc = np.zeros((rows, cols, 4), dtype=np.float32)
     zf = np.empty((rows, cols), dtype=np.int32)
-    counts = np.zeros((rows, 2), dtype=np.int64)
+    counts = np.zeros((rows, 3), dtype=np.int64)
+    use_tree = tree is not None
+    t = tree if use_tree else disabled(data4.shape[3])
     if lut is None:
         lut = np.zeros((2, 4), dtype=np.float32)
     light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
@@ -88,9 +97,11 @@ def warp_composite(
     kern = raycast.warp_composite if backend == "numba" else raycast_ref.warp_composite
     if rows and cols:
         kern(
-            data4, geom.shear_table, geom.o.astype(np.float64), geom.o_s.astype(np.float64),
-            geom.inv_affine, geom.virt_affine, lo, hi, float(PERM_MARGIN), int(geom.ns[2]),
-            int(filt), int(mode), lut, float(lut_lo), float(lut_scale), bool(shading), light,
-            float(ka), float(kd), float(ks), float(sh), float(ert), int(r0), int(c0), acc, zf, counts,
+            data4, np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
+            geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(PERM_MARGIN),
+            int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), bool(shading), light,
+            float(ka), float(kd), float(ks), float(sh), float(ert),
+            use_tree, t.empty, t.offsets, t.dims, int(t.leaf_size), t.homog, t.hconst,
+            int(r0), int(c0), acc, zf, counts,
         )
-    return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()))
+    return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))

@@ -183,9 +183,38 @@ def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
     return ka + kd * ndl, spec
 
 
+@njit(inline="always")
+def _leaf(p, n, bsize, nb):
+    """Leaf block of a (clamped) data coordinate along one axis."""
+    if p <= 0.0:
+        return 0
+    if p > n - 1:
+        p = n - 1.0
+    b = int(p) // bsize
+    return b if b < nb else nb - 1
+
+
+@njit(inline="always")
+def _exit_t(p0, dp, b, bsize, nb):
+    """Ray parameter where p0 + t dp leaves the node b (of edge bsize) along one axis.
+
+    The first node extends to -inf and the last to +inf, as clamping maps those points in.
+    """
+    if dp > 1e-12:
+        if b >= nb - 1:
+            return np.inf
+        return ((b + 1) * bsize - p0) / dp
+    if dp < -1e-12:
+        if b <= 0:
+            return np.inf
+        return (b * bsize - p0) / dp
+    return np.inf
+
+
 @njit(parallel=True, cache=True)
 def warp_composite(
     data,
+    data_off,
     table,
     o,
     o_s,
@@ -207,6 +236,13 @@ def warp_composite(
     ks,
     shininess,
     ert,
+    use_tree,
+    tree_empty,
+    tree_off,
+    tree_dims,
+    leaf_size,
+    homog,
+    hconst,
     row0,
     col0,
     out,
@@ -216,10 +252,17 @@ def warp_composite(
     """Render the rays of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
     y = row0 + r); see the module docstring.
 
-    counts[row, 0] += owned samples, counts[row, 1] += screen voxels visited.
+    ``data`` may be a sub-array of the volume starting at data index ``data_off`` (x, y, z);
+    it must cover every reconstruction point of the owned box (renderer.bricks ensures it).
+    Octree (``use_tree``): level l has dims ``tree_dims[l]`` (z, y, x) and flags
+    ``tree_empty[tree_off[l]:]`` in C order, node edge ``leaf_size << l`` voxels of ``data``;
+    a sample whose leaf is empty is skipped and the ray leaps to the exit of the largest
+    empty node around it; a homogeneous leaf (``homog``) yields its constant ``hconst``.
+    counts[row] += (samples taken, screen voxels visited, screen voxels leapt over).
     """
     rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
+    nzd, nyd, nxd = data.shape[0], data.shape[1], data.shape[2]
     d0 = virt_affine[0, 2]
     d1 = virt_affine[1, 2]
     d2 = virt_affine[2, 2]
@@ -229,12 +272,15 @@ def warp_composite(
     pre = mode == MODE_OVER_PRE
     lo0, lo1, lo2 = lo[0] - o[0], lo[1] - o[1], lo[2] - o[2]  # owned box about the origin
     hi0, hi1, hi2 = hi[0] - o[0], hi[1] - o[1], hi[2] - o[2]
+    dpx, dpy, dpz = inv_affine[0, 2], inv_affine[1, 2], inv_affine[2, 2]
+    nlev = tree_dims.shape[0]
     for r in prange(rows):
         sy = row0 + r
         buf = np.zeros(4, dtype=np.float64)
         rgba = np.zeros(4, dtype=np.float64)
         n_owned = 0
         n_visit = 0
+        n_leap = 0
         for c in range(cols):
             sx = col0 + c
             # Clip the ray to the owned virtual box grown by the margin (slab method).
@@ -271,24 +317,63 @@ def warp_composite(
             zf = ZNONE
             # inverse permutation, z-rotation step: depends on screen x, y only
             ux, uy = _unshear(sx - o_s[0], sy - o_s[1], az, bz, fz)
-            px0 = inv_affine[0, 0] * sx + inv_affine[0, 1] * sy + inv_affine[0, 3]
-            py0 = inv_affine[1, 0] * sx + inv_affine[1, 1] * sy + inv_affine[1, 3]
-            pz0 = inv_affine[2, 0] * sx + inv_affine[2, 1] * sy + inv_affine[2, 3]
-            for sz in range(z_start, z_end + 1):
+            # reconstruction point at sz = 0, in the coordinates of ``data``
+            px0 = inv_affine[0, 0] * sx + inv_affine[0, 1] * sy + inv_affine[0, 3] - data_off[0]
+            py0 = inv_affine[1, 0] * sx + inv_affine[1, 1] * sy + inv_affine[1, 3] - data_off[1]
+            pz0 = inv_affine[2, 0] * sx + inv_affine[2, 1] * sy + inv_affine[2, 3] - data_off[2]
+            sz = z_start
+            while sz <= z_end:
+                px = px0 + dpx * sz
+                py = py0 + dpy * sz
+                pz = pz0 + dpz * sz
+                homogeneous = False
+                if use_tree:
+                    bxl = _leaf(px, nxd, leaf_size, tree_dims[0, 2])
+                    byl = _leaf(py, nyd, leaf_size, tree_dims[0, 1])
+                    bzl = _leaf(pz, nzd, leaf_size, tree_dims[0, 0])
+                    if tree_empty[(bzl * tree_dims[0, 1] + byl) * tree_dims[0, 2] + bxl]:
+                        # climb to the largest empty node, then leap to where the ray leaves it
+                        lev = 0
+                        while lev + 1 < nlev:
+                            l1 = lev + 1
+                            k = tree_off[l1] + ((bzl >> l1) * tree_dims[l1, 1] + (byl >> l1)) * tree_dims[l1, 2] + (bxl >> l1)
+                            if not tree_empty[k]:
+                                break
+                            lev = l1
+                        edge = leaf_size << lev
+                        t = _exit_t(px0, dpx, bxl >> lev, edge, tree_dims[lev, 2])
+                        t = min(t, _exit_t(py0, dpy, byl >> lev, edge, tree_dims[lev, 1]))
+                        t = min(t, _exit_t(pz0, dpz, bzl >> lev, edge, tree_dims[lev, 0]))
+                        nxt = sz + 1
+                        if t < z_end + 1.0:
+                            ft = int(math.floor(t))
+                            if ft > nxt:
+                                nxt = ft
+                        else:
+                            nxt = z_end + 1
+                        n_visit += 1
+                        n_leap += nxt - sz
+                        sz = nxt
+                        continue
+                    homogeneous = homog[bzl, byl, bxl] != 0
                 n_visit += 1
                 qz, qx = _unshear(sz - o_s[2], ux, ay, by, fy)
                 if qx < lo0 or qx >= hi0:
+                    sz += 1
                     continue
                 qy, qz = _unshear(uy, qz, ax, bx, fx)
                 if qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2:
+                    sz += 1
                     continue
                 n_owned += 1
                 if zf == ZNONE:
                     zf = sz
-                px = px0 + inv_affine[0, 2] * sz
-                py = py0 + inv_affine[1, 2] * sz
-                pz = pz0 + inv_affine[2, 2] * sz
-                sample(data, px, py, pz, filt, ch, buf, pre)
+                if homogeneous:
+                    for k in range(ch):
+                        buf[k] = hconst[bzl, byl, bxl, k]
+                else:
+                    sample(data, px, py, pz, filt, ch, buf, pre)
+                sz += 1
                 if mode == MODE_OVER_PRE:
                     if buf[3] <= 0.0:
                         continue
@@ -337,3 +422,4 @@ def warp_composite(
             zfirst[r, c] = zf
         counts[r, 0] += n_owned
         counts[r, 1] += n_visit
+        counts[r, 2] += n_leap

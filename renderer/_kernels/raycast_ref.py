@@ -3,7 +3,7 @@
 Same signature and semantics, vectorised over one screen z-slice at a time and with no ray
 clipping (every slice of the screen box is tested for ownership), so it also checks that
 the kernel's clipping never drops an owned voxel.  Only ``counts[:, 0]`` (owned samples)
-is filled; the kernel's visit count has no twin here.
+is filled; the kernel's visit and leap counts have no twin here.
 """
 
 from __future__ import annotations
@@ -60,8 +60,12 @@ def sample_points(data, p, filt):
     return out
 
 
-def warp_composite(data, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z, filt, mode,
-                   lut, lut_lo, lut_scale, shading, light, ka, kd, ks, shininess, ert, row0, col0, out, zfirst, counts):
+def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z, filt, mode,
+                   lut, lut_lo, lut_scale, shading, light, ka, kd, ks, shininess, ert,
+                   use_tree, tree_empty, tree_off, tree_dims, leaf_size, homog, hconst,
+                   row0, col0, out, zfirst, counts):
+    """The octree arguments are accepted and ignored: this twin never skips, so it is also
+    the reference the octree-accelerated kernel is held to."""
     rows, cols = out.shape[:2]
     sy, sx = np.mgrid[row0:row0 + rows, col0:col0 + cols]
     acc = np.zeros((rows, cols, 4))
@@ -81,7 +85,11 @@ def warp_composite(data, table, o, o_s, inv_affine, virt_affine, lo, hi, margin,
         if not own.any():
             continue
         zf[own & (zf == ZNONE)] = sz
-        p = s[own] @ inv_affine[:, :3].T + inv_affine[:, 3]
+        # the kernel's evaluation order, so ties of zero-order hold (points exactly at k + 1/2)
+        # round the same way: p = (A0 sx + A1 sy + t - off) + A2 sz
+        so = s[own]
+        p0 = inv_affine[:, 0] * so[:, :1] + inv_affine[:, 1] * so[:, 1:2] + inv_affine[:, 3] - data_off
+        p = p0 + inv_affine[:, 2] * so[:, 2:3]
         v = sample_points(data, p, filt)
         a = acc[own]
         if mode == MODE_OVER_PRE:

@@ -87,6 +87,7 @@ def test_early_ray_termination_bounded_by_its_threshold(ert, rng):
     """Stopping at alpha >= t leaves at most (1 - t) of the ray unseen, per channel."""
     data = rng.uniform(0, 1, (16, 16, 16)).astype(np.float32)
     p = RenderParams(20, 30, 40, tf=ramp(0.0, 0.5, 0.6, 0.0, 1.0))
+    p = p.with_(octree="off")  # count samples without the octree's skipping
     exact = render(Volume(data), p.with_(ert=1.0))
     early = render(Volume(data), p.with_(ert=ert))
     assert early.samples < exact.samples

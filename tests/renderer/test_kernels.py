@@ -38,10 +38,14 @@ SCENES = [("composite", c, s) for c in ("pre", "post") for s in (False, True)] +
 @pytest.mark.parametrize("filt", ["zoh", "trilinear"])
 def test_render_numba_equals_numpy(head_like, angles, mode, classification, shading, filt):
     p = RenderParams(*angles, mode=mode, filter=filt, classification=classification, shading=shading, tf="mri_head")
-    a = render(head_like, p, backend="numba")
-    b = render(head_like, p, backend="numpy")
+    a = render(head_like, p.with_(octree="off"), backend="numba")
+    b = render(head_like, p, backend="numpy")  # the numpy twin never skips
     assert a.samples == b.samples == head_like.data.size
     assert np.abs(a.image - b.image).max() <= TOL
+    if mode == "composite":  # and the octree at threshold 0 changes nothing (see renderer/octree.py)
+        c = render(head_like, p.with_(octree="on"), backend="numba")
+        assert c.info["octree_used"]
+        assert np.abs(c.image - b.image).max() <= TOL
 
 
 @pytest.mark.nojit
@@ -51,7 +55,7 @@ def test_small_render_numba_equals_numpy(angles):
     vol = Volume(sphere(7)[0])
     for mode in ("composite", "mip"):
         p = RenderParams(*angles, mode=mode, shading=True, classification="post")
-        a, b = render(vol, p), render(vol, p, backend="numpy")
+        a, b = render(vol, p.with_(octree="off")), render(vol, p, backend="numpy")
         assert a.samples == vol.data.size
         assert np.abs(a.image - b.image).max() <= TOL
 

@@ -22,7 +22,7 @@ def statuses(res):
 def test_mip_runs_no_gradient_no_classification(vol):
     res = render(vol, RenderParams(10, 20, 30, mode="mip", shading=True))
     assert statuses(res) == {"gradient": "skipped", "classify": "skipped", "shade": "skipped",
-                             "warp_composite": "ran", "finish": "ran"}
+                             "octree": "skipped", "warp_composite": "ran", "finish": "ran"}
     assert "mip" in res.stage("classify").why
     assert len(vol.cache) == 0  # nothing derived was computed or stored
 
@@ -55,7 +55,7 @@ def test_post_classification_classifies_per_sample(vol):
 
 
 def test_stage_times_and_counts_reported(vol):
-    res = render(vol, RenderParams(10, 20, 30))
+    res = render(vol, RenderParams(10, 20, 30, octree="off"))
     assert res.samples == vol.data.size
     assert res.visited >= res.samples
     assert all(s.ms >= 0 for s in res.stages) and res.total_ms > 0
@@ -89,7 +89,7 @@ def test_sampling_refines_the_grid_and_corrects_opacity(vol):
     p = RenderParams(10, 20, 30, tf="grey")
     native = render(vol, p)
     fine = render(vol, p.with_(sampling=2.0))
-    assert fine.samples == 8 * native.samples
+    assert render(vol, p.with_(sampling=2.0, octree="off")).samples == 8 * render(vol, p.with_(octree="off")).samples
     gn, gf = native.geometry, fine.geometry
     rows, cols = np.mgrid[0 : gn.image_shape[0], 0 : gn.image_shape[1]].astype(float)
     fr = (rows - gn.c_s[1]) * 2.0 + gf.c_s[1]

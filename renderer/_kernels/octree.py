@@ -1,0 +1,36 @@
+"""Numba kernel of the octree build: per-leaf min and max of every channel.
+
+Leaf (bz, by, bx) of edge B covers data voxels [bB, (b+1)B] *inclusive* per axis (clipped
+to the array): that is every voxel a trilinear or nearest sample whose point lies in
+[bB, (b+1)B) can read.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(parallel=True, cache=True)
+def leaf_minmax(data, bsize, mins, maxs):
+    nz, ny, nx, ch = data.shape
+    nbz, nby, nbx = mins.shape[0], mins.shape[1], mins.shape[2]
+    for bz in prange(nbz):
+        for by in range(nby):
+            for bx in range(nbx):
+                z1 = min((bz + 1) * bsize, nz - 1)
+                y1 = min((by + 1) * bsize, ny - 1)
+                x1 = min((bx + 1) * bsize, nx - 1)
+                for c in range(ch):
+                    lo = np.inf
+                    hi = -np.inf
+                    for z in range(bz * bsize, z1 + 1):
+                        for y in range(by * bsize, y1 + 1):
+                            for x in range(bx * bsize, x1 + 1):
+                                v = data[z, y, x, c]
+                                if v < lo:
+                                    lo = v
+                                if v > hi:
+                                    hi = v
+                    mins[bz, by, bx, c] = lo
+                    maxs[bz, by, bx, c] = hi

@@ -1,0 +1,108 @@
+"""Octree empty-space skipping (renderer/octree.py): exact at threshold 0, cached per TF,
+not used where it cannot pay, and a real speed-up mechanism (screen voxels leapt)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from renderer import octree
+from renderer._kernels import octree as okern, octree_ref
+from renderer.phantoms import shepp_logan, sphere
+from renderer.pipeline import RenderParams, render
+from renderer.transfer import ramp
+from renderer.volume import Volume
+from server.volumes import builtin_head
+
+# Threshold 0: skipping is bit-identical; the homogeneous-leaf constant may differ from
+# trilinear's c(1-f) + cf in the last bit, so the stated tolerance is 1e-6.
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def head():
+    return builtin_head()
+
+
+SCENES = [dict(classification=c, shading=s, filter=f) for c in ("pre", "post") for s in (False, True) for f in ("zoh", "trilinear")]
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=lambda d: "-".join(str(v) for v in d.values()))
+@pytest.mark.parametrize("angles", [(0, 0, 0), (30, -20, 75), (100, -135, 170)])
+def test_threshold_zero_equals_no_octree_on_phantoms(scene, angles):
+    vol = Volume(shepp_logan(40))
+    p = RenderParams(*angles, tf="grey", **scene)
+    off = render(vol, p.with_(octree="off"))
+    on = render(vol, p.with_(octree="on"))
+    assert on.info["octree_used"] and on.info["leapt"] > 0
+    assert np.abs(on.image - off.image).max() <= TOL
+
+
+@pytest.mark.parametrize("classification", ["pre", "post"])
+def test_threshold_zero_equals_no_octree_on_the_real_head(head, classification):
+    p = RenderParams(20, -30, 10, tf="mri_head", shading=True, classification=classification)
+    off = render(head, p.with_(octree="off"))
+    on = render(head, p.with_(octree="on"))
+    assert on.info["octree_used"]
+    assert on.info["leapt"] > 0.2 * off.visited  # the head has real empty space to skip
+    assert np.abs(on.image - off.image).max() <= TOL
+
+
+def test_threshold_trades_error_for_fewer_samples(head):
+    p = RenderParams(20, -30, 10, tf="mri_head", octree="on")
+    exact = render(head, p.with_(octree="off"))
+    prev_err, prev_samples = -1.0, exact.samples + 1
+    for t in (0, 5, 50):
+        res = render(head, p.with_(octree_threshold=t))
+        err = float(np.sqrt(np.mean((res.image - exact.image) ** 2)))
+        assert err >= prev_err - 1e-9 and res.samples <= prev_samples
+        prev_err, prev_samples = err, res.samples
+    assert prev_err > 0.0  # threshold 50 really drops material
+
+
+def test_octree_cached_per_tf_and_rebuilt_on_change():
+    vol = Volume(sphere(32)[0])
+    p = RenderParams(10, 20, 30, tf="grey", octree="on")
+    assert render(vol, p).stage("octree").status == "ran"
+    assert render(vol, p.with_(rx=70)).stage("octree").status == "cached"
+    assert render(vol, p.with_(tf="mri_head")).stage("octree").status == "ran"
+    assert "built in" in render(vol, p).stage("octree").why
+
+
+def test_dense_tf_turns_the_octree_off_in_auto_mode():
+    vol = Volume(sphere(32)[0])
+    dense = ramp(-1.0, 0.0, 0.5, 0.0, 1.0)  # every value opaque: nothing to skip
+    res = render(vol, RenderParams(10, 20, 30, tf=dense))
+    assert not res.info["octree_used"] and res.stage("octree").status == "skipped"
+    assert "cannot pay" in res.stage("octree").why
+    sparse = render(vol, RenderParams(10, 20, 30, tf="grey"))
+    assert sparse.info["octree_used"] and "used" in sparse.stage("octree").why
+
+
+def test_mip_never_builds_an_octree():
+    vol = Volume(sphere(16)[0])
+    res = render(vol, RenderParams(mode="mip", octree="on"))
+    assert res.stage("octree").status == "skipped" and not res.info["octree_used"]
+
+
+@pytest.mark.nojit
+def test_leaf_minmax_kernel_equals_numpy(rng):
+    data = rng.normal(size=(9, 17, 12, 2)).astype(np.float32)
+    for bsize in (2, 4, 8):
+        nb = [-(-n // bsize) for n in data.shape[:3]]
+        a = np.empty((*nb, 2)), np.empty((*nb, 2))
+        b = np.empty((*nb, 2)), np.empty((*nb, 2))
+        okern.leaf_minmax(data, bsize, *a)
+        octree_ref.leaf_minmax(data, bsize, *b)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+        # leaf (0,0,0) covers voxels 0..bsize inclusive
+        assert a[1][0, 0, 0, 0] == data[: bsize + 1, : bsize + 1, : bsize + 1, 0].max()
+
+
+def test_bad_threshold_names_the_field():
+    with pytest.raises(ValueError, match=r"octree_threshold must be in \[0, 255\]"):
+        RenderParams(octree_threshold=300)
+    with pytest.raises(ValueError, match="octree must be one of auto, on, off"):
+        RenderParams(octree="maybe")
+    with pytest.raises(ValueError, match="octree_threshold"):
+        octree.build(np.zeros((2, 2, 2, 4), np.float32), -1.0, True)
