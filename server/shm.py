@@ -21,7 +21,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-from renderer.transfer import PRESETS, preset
+from renderer.transfer import PRESETS, preset, presets_for
 from renderer.volume import Volume
 
 
@@ -57,14 +57,19 @@ class SharedVolume:
     def describe(self) -> dict:
         """The public record: GET /api/v1/volumes is built from this."""
         st = self.stats
+        recommended = presets_for(self.modality)
         presets = []
-        for p in PRESETS:
-            tf = preset(p, st["vmin"], st["vmax"], st)
-            presets.append({"name": p, "grey": tf.is_grey, "points": [list(r) for r in tf.points]})
+        for p in sorted(PRESETS, key=lambda n: (n not in recommended, recommended.index(n) if n in recommended else 0)):
+            try:
+                tf = preset(p, st["vmin"], st["vmax"], st)
+            except (ValueError, KeyError):
+                continue  # a preset that cannot be placed on this value range
+            presets.append({"name": p, "recommended": p in recommended, "grey": tf.is_grey,
+                            "points": [list(r) for r in tf.points]})
         return {
             "name": self.name,
             "shape": list(self.shape),
-            "dtype": self.dtype,
+            "dtype": np.dtype(self.dtype).name,
             "spacing": list(self.spacing),
             "modality": self.modality,
             "value_range": [st["vmin"], st["vmax"]],
