@@ -9,8 +9,13 @@ The block names carry the server's pid (``permweb-<pid>-<i>``) so that leftovers
 to attribute; the parent unlinks them on shutdown, and the multiprocessing resource
 tracker unlinks them if the parent is killed.
 
-A worker that is *spawned* rather than forked (not used now) could attach by name:
-``SharedVolume.attach(desc)`` rebuilds the view from the descriptor the parent publishes.
+A process that did not inherit a block - a worker forked *before* the volume was added
+(a volume uploaded at run time), or a spawned process - attaches by name:
+``SharedVolume.attach(desc)`` maps /dev/shm/<name> read-only from the descriptor the parent
+publishes (``descriptor()``).  It deliberately bypasses ``multiprocessing.shared_memory``
+in the attaching process: on Python < 3.13 attaching registers the block with *that*
+process's resource tracker (which would unlink it when the process exits), and forked
+workers have closed the tracker pipe they inherited.
 """
 
 from __future__ import annotations
@@ -85,10 +90,8 @@ class SharedVolume:
 
     @classmethod
     def attach(cls, desc: dict) -> "SharedVolume":
-        shm = shared_memory.SharedMemory(name=desc["shm"], create=False, track=False) if _HAS_TRACK else \
-            shared_memory.SharedMemory(name=desc["shm"], create=False)
-        return cls(desc["name"], shm, tuple(desc["shape"]), desc["dtype"], tuple(desc["spacing"]),
-                   desc["modality"], desc["stats"], owner=False)
+        return cls(desc["name"], _ReadOnlyBlock(desc["shm"]), tuple(desc["shape"]), desc["dtype"],
+                   tuple(desc["spacing"]), desc["modality"], desc["stats"], owner=False)
 
     def close(self) -> None:
         try:
@@ -102,7 +105,28 @@ class SharedVolume:
                 pass
 
 
-_HAS_TRACK = "track" in shared_memory.SharedMemory.__init__.__code__.co_varnames
+class _ReadOnlyBlock:
+    """A read-only mapping of /dev/shm/<name> with the ``name`` / ``buf`` / ``close`` of
+    SharedMemory, but no resource-tracker registration and no unlink."""
+
+    def __init__(self, name: str):
+        import mmap
+
+        fd = os.open(os.path.join("/dev/shm", name.lstrip("/")), os.O_RDONLY)
+        try:
+            size = os.fstat(fd).st_size
+            self._mmap = mmap.mmap(fd, size, mmap.MAP_SHARED, mmap.PROT_READ)
+        finally:
+            os.close(fd)
+        self.name = name
+        self.buf = memoryview(self._mmap)
+
+    def close(self) -> None:
+        self.buf.release()
+        self._mmap.close()
+
+    def unlink(self) -> None:  # pragma: no cover - the owner unlinks
+        raise PermissionError("only the render server's parent unlinks a volume block")
 
 
 def share(volume: Volume, index: int = 0) -> SharedVolume:
