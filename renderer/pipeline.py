@@ -300,6 +300,10 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region
             tree_src, tkey = data4, ("post", tf.key, float(step_ratio), params.shading, params.gradient)
         ert = float(params.ert)
         tree, stage = _octree(volume, params, tree_src, mode == MODE_OVER_PRE, lut, lut_lo, lut_scale, tkey + (rkey,), backend)
+        if tree is not None and mode == MODE_OVER_PRE and params.shading:
+            # The tree is built on the unshaded classification (emptiness does not depend on
+            # the view); its leaf constants are not the shaded colours, so no shortcut.
+            tree = replace(tree, homog=np.zeros_like(tree.homog))
         clock.lap()
         stages.append(stage)
     return FramePlan(

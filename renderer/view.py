@@ -170,8 +170,10 @@ class Geometry:
       nv: virtual grid shape (x, y, z); o: its integer origin; cv: its centre.
       ns: screen grid shape (x, y, z); o_s: integer screen origin; c_s: exact screen centre.
       R: rotation matrix; shear_table: float64 [3, 5] rows (u, v, flip, a, b) per axis rotation.
-      inv_affine: 3x4 matrix mapping a screen point s to the data index p (x, y, z):
-        p = inv_affine[:, :3] @ s + inv_affine[:, 3].
+      inv_affine: 3x4 matrix mapping a screen point s to the data index p (x, y, z),
+        relative to the integer screen origin: p = inv_affine[:, :3] @ (s - o_s) + inv_affine[:, 3].
+        (Relative to o_s the offset is exact wherever the geometry is, so points that lie
+        exactly on k + 1/2 stay there and zero-order hold breaks the tie by floor(p + 1/2).)
       ray_dir_virtual: R^-1 e_z, the ray direction in virtual units per screen step.
     """
 
@@ -250,9 +252,10 @@ def make_geometry(
     c_s = o_s + f
     Rinv = R.T
     scale = h / spx  # virtual units -> data index units, per axis
-    # p = diag(scale) (Rinv (s - c_s)) + c
+    # p = diag(scale) Rinv (s - c_s) + c = diag(scale) Rinv (s - o_s) + c - scale (cv - o),
+    # since Rinv (c_s - o_s) = cv - o exactly.
     A = scale[:, None] * Rinv
-    t = c - A @ c_s
+    t = c - scale * (cv - o)
     inv_affine = np.concatenate([A, t[:, None]], axis=1)
     # virtual point q = Rinv (s - c_s) + cv
     virt_affine = np.concatenate([Rinv, (cv - Rinv @ c_s)[:, None]], axis=1)
@@ -319,7 +322,7 @@ def unpermute(geom: Geometry, s_xyz: np.ndarray) -> np.ndarray:
 
 def screen_to_data(geom: Geometry, s_xyz: np.ndarray) -> np.ndarray:
     """Exact reconstruction point (data index, x y z) of screen points ``s`` ([..., 3])."""
-    s = np.asarray(s_xyz, dtype=np.float64)
+    s = np.asarray(s_xyz, dtype=np.float64) - geom.o_s
     return s @ geom.inv_affine[:, :3].T + geom.inv_affine[:, 3]
 
 

@@ -318,14 +318,18 @@ def warp_composite(
             # inverse permutation, z-rotation step: depends on screen x, y only
             ux, uy = _unshear(sx - o_s[0], sy - o_s[1], az, bz, fz)
             # reconstruction point at sz = 0, in the coordinates of ``data``
-            px0 = inv_affine[0, 0] * sx + inv_affine[0, 1] * sy + inv_affine[0, 3] - data_off[0]
-            py0 = inv_affine[1, 0] * sx + inv_affine[1, 1] * sy + inv_affine[1, 3] - data_off[1]
-            pz0 = inv_affine[2, 0] * sx + inv_affine[2, 1] * sy + inv_affine[2, 3] - data_off[2]
+            # (affine relative to the integer screen origin o_s; see renderer.view.Geometry)
+            rx_ = sx - o_s[0]
+            ry_ = sy - o_s[1]
+            px0 = inv_affine[0, 0] * rx_ + inv_affine[0, 1] * ry_ + (inv_affine[0, 3] - data_off[0])
+            py0 = inv_affine[1, 0] * rx_ + inv_affine[1, 1] * ry_ + (inv_affine[1, 3] - data_off[1])
+            pz0 = inv_affine[2, 0] * rx_ + inv_affine[2, 1] * ry_ + (inv_affine[2, 3] - data_off[2])
             sz = z_start
             while sz <= z_end:
-                px = px0 + dpx * sz
-                py = py0 + dpy * sz
-                pz = pz0 + dpz * sz
+                rz_ = sz - o_s[2]
+                px = px0 + dpx * rz_
+                py = py0 + dpy * rz_
+                pz = pz0 + dpz * rz_
                 homogeneous = False
                 if use_tree:
                     bxl = _leaf(px, nxd, leaf_size, tree_dims[0, 2])
@@ -341,9 +345,10 @@ def warp_composite(
                                 break
                             lev = l1
                         edge = leaf_size << lev
+                        # exit parameter in units of sz - o_s[2], then back to sz
                         t = _exit_t(px0, dpx, bxl >> lev, edge, tree_dims[lev, 2])
                         t = min(t, _exit_t(py0, dpy, byl >> lev, edge, tree_dims[lev, 1]))
-                        t = min(t, _exit_t(pz0, dpz, bzl >> lev, edge, tree_dims[lev, 0]))
+                        t = min(t, _exit_t(pz0, dpz, bzl >> lev, edge, tree_dims[lev, 0])) + o_s[2]
                         nxt = sz + 1
                         if t < z_end + 1.0:
                             ft = int(math.floor(t))

@@ -86,9 +86,9 @@ def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, h
             continue
         zf[own & (zf == ZNONE)] = sz
         # the kernel's evaluation order, so ties of zero-order hold (points exactly at k + 1/2)
-        # round the same way: p = (A0 sx + A1 sy + t - off) + A2 sz
-        so = s[own]
-        p0 = inv_affine[:, 0] * so[:, :1] + inv_affine[:, 1] * so[:, 1:2] + inv_affine[:, 3] - data_off
+        # round the same way: p = (A0 rx + A1 ry + (t - off)) + A2 rz, r = s - o_s
+        so = s[own] - o_s
+        p0 = inv_affine[:, 0] * so[:, :1] + inv_affine[:, 1] * so[:, 1:2] + (inv_affine[:, 3] - data_off)
         p = p0 + inv_affine[:, 2] * so[:, 2:3]
         v = sample_points(data, p, filt)
         a = acc[own]

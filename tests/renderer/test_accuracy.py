@@ -28,6 +28,8 @@ Findings the assertions pin down:
 from __future__ import annotations
 
 import numpy as np
+
+from renderer.view import screen_to_data
 import pytest
 from scipy import integrate
 
@@ -132,7 +134,7 @@ def test_exact_line_integrals_against_quad(name):
     for i in range(len(sx)):
         def f(t, i=i):
             s = np.array([[sx[i], sy[i], t]])
-            p = s @ geom.inv_affine[:, :3].T + geom.inv_affine[:, 3]
+            p = screen_to_data(geom, s)
             return float(shp.value(p)[0])
         # unit pieces, so that adaptive quad cannot step over a grazed corner
         t0 = np.floor(c[2]) - 40

@@ -193,11 +193,6 @@ def test_early_ray_termination_matches_reference(vols, ert, classification):
 
 
 OCTREE_TF = TransferFunction(((0.0, 0, 0, 0, 0), (0.45, 0.9, 0.5, 0.2, 0.0), (1.0, 1.0, 0.9, 0.8, 0.6)), name="octree-test")
-HOMOG_BUG = pytest.mark.xfail(
-    strict=True,
-    reason="renderer bug (reported): with pre-classification + shading the octree's homogeneous-leaf "
-    "constants come from the unshaded classified volume, so homogeneous opaque leaves are drawn unshaded",
-)
 
 
 def _octree_cases():
@@ -206,8 +201,7 @@ def _octree_cases():
             for octree in ("on", "off"):
                 for filt, cl, sh in COMPOSITE:
                     # the sphere has homogeneous opaque leaves (value 1 inside); shepp24 has none
-                    bug = name == "sphere24_f32" and octree == "on" and cl == "pre" and sh
-                    yield pytest.param(name, angles, octree, filt, cl, sh, marks=(HOMOG_BUG,) if bug else ())
+                    yield pytest.param(name, angles, octree, filt, cl, sh)
 
 
 @pytest.mark.parametrize("name,angles,octree,filt,classification,shading", list(_octree_cases()))
@@ -288,12 +282,6 @@ def test_virtual_grid_matches_reference(spacing, sampling, angles, filt):
     assert worst <= TOL, f"max |render - reference| = {worst:.3g}"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="renderer bug (reported): zoh breaks exact ties (a data coordinate k + 1/2, which "
-    "anisotropic spacing or sampling != 1 produce on whole planes) by the rounding noise of "
-    "inv_affine instead of by floor(p + 1/2)",
-)
 @pytest.mark.parametrize(
     "spacing,sampling,angles",
     [((1.0, 1.0, 1.0), 0.5, (45, 0, 0)), ((1.5, 1.0, 3.0), 0.5, (90, 0, 0)), ((1.0, 0.5, 1.0), 1.5, (0, 0, 0))],
