@@ -258,6 +258,7 @@ class RenderServer:
         w.state = "idle"
         if m.type == MsgType.DONE:
             self.avg_frame_s = 0.8 * self.avg_frame_s + 0.2 * dt
+            w.threads = m.header.get("threads", w.threads)
         if req is not None and not req.future.done():
             req.results.append(m)
             if len(req.results) == req.parts:

@@ -66,7 +66,10 @@ def run_web(s: Settings, log_level: str = "info") -> None:
         log.warning("web tier binds %s, not loopback: it is reachable from other machines", s.host)
     config = uvicorn.Config(create_app(s), host=s.host, port=s.port, log_level=log_level.lower(),
                             timeout_graceful_shutdown=5)
-    uvicorn.Server(config).run()
+    try:
+        uvicorn.Server(config).run()
+    except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
+        pass
 
 
 def serve(s: Settings, log_level: str = "info") -> int:
