@@ -51,6 +51,7 @@ import math
 import os
 import signal
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -191,8 +192,15 @@ class RenderServer:
             self.addresses.append(Address(path=path))
         if self.cfg.tcp:
             a = Address.parse("tcp:" + self.cfg.tcp)
-            srv = await asyncio.start_server(self._client, a.host, a.port, limit=1 << 20)
-            port = srv.sockets[0].getsockname()[1]
+            # bound here rather than by host name: start_server would resolve the name in
+            # an executor thread, and the parent forks workers, so it keeps no threads
+            fam = socket.AF_INET6 if ":" in a.host else socket.AF_INET
+            lsock = socket.socket(fam, socket.SOCK_STREAM)
+            lsock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            lsock.bind(("127.0.0.1" if a.host == "localhost" else a.host, a.port))
+            lsock.listen(128)
+            srv = await asyncio.start_server(self._client, sock=lsock, limit=1 << 20)
+            port = lsock.getsockname()[1]
             self._servers.append(srv)
             self.addresses.append(Address(host=a.host, port=port))
         self._task(self._reaper())
@@ -209,6 +217,9 @@ class RenderServer:
         parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         wid = next(self._wid)
         threads = self.cfg.numba_threads or max(1, self.cores // self.cfg.workers)
+        if threading.active_count() > 1:
+            log.warning("forking with %d threads alive; locks they hold would stay locked in the worker",
+                        threading.active_count())
         pid = os.fork()
         if pid == 0:  # the child: never returns
             parent_sock.close()
