@@ -16,6 +16,8 @@ docker-compose services and the tests agree on names and defaults:
   PERMWEB_CLIENT_TIMEOUT  seconds the web tier waits for the render server's answer
   PERMWEB_NUMBA_THREADS   numba threads per job; 0 = adaptive (cores // busy workers)
   PERMWEB_RETRY_AFTER     minimum Retry-After seconds on 503
+  PERMWEB_SPLIT           frames (default) | auto: cut a lone request into bricks across
+                          the idle workers (see server/render_server.py)
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from __future__ import annotations
 import os
 import tempfile
 from functools import lru_cache
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -54,6 +56,7 @@ class Settings(BaseSettings):
     numba_threads: int = Field(0, ge=0, le=256)
     retry_after: int = Field(1, ge=1, le=3600)
     warmup: bool = True
+    split: Literal["frames", "auto"] = "frames"
 
     @field_validator("volumes", mode="before")
     @classmethod

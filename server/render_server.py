@@ -17,16 +17,19 @@ thread pool is running is unsafe); the parent also starts no threads at all (chi
 polls ``waitpid(WNOHANG)`` from the loop rather than using an executor thread).  After the
 fork the child closes every inherited socket (see ``worker.after_fork``).
 
-Scheduling - whole frames vs bricks.  A request is dispatched when a worker is idle.  The
-split policy (:func:`split_count`) decomposes a request into brick tasks across the idle
-workers only when no other request is waiting (that lowers one request's latency on an
-otherwise idle machine); when requests are waiting, each worker renders one whole frame,
-which maximises throughput (no merge work, no duplicated per-brick classification, no
-subframe traffic) and gives the same latency to everybody.  Until the renderer provides
-bricks (``renderer.bricks``; workers announce ``"brick"`` in READY.job_types) every
-request is one frame, and the lone-request case instead gets all cores through the numba
-thread count of its job (``threads = cores // busy workers``), which is the same
-shared-memory parallelism within one frame.
+Scheduling - whole frames vs bricks.  A request is dispatched when a worker is idle.  With
+``split="auto"`` the policy (:func:`split_count`) cuts a request into brick tasks across
+all idle workers when no other request is waiting (renderer.bricks: each worker renders
+one brick of the shared volume, the parent merges the subframes in a binary tree and
+encodes); whenever requests are waiting, each worker renders one whole frame, which
+maximises throughput (no merge, no per-brick ghost-region PPS, no subframe traffic) and
+treats every request alike.  The default is ``split="frames"``: the lone request instead
+gets all cores through its job's numba thread count (``threads = cores // busy workers``,
+the same shared-memory parallelism inside one worker), which measured faster on the
+2-core host (head, shaded, 256^2: lone request 48-52 ms as one frame with 2 numba threads,
+56-57 ms as 2 bricks, 82 ms as one frame with 1 thread; same throughput under load).
+Bricks pay off when one frame's work is large against the merge and per-brick overheads
+(large volumes, many workers); ``PERMWEB_SPLIT=auto`` turns them on.
 
 Admission control: at most ``queue_length`` requests wait (plus one in flight per
 worker); a request beyond that gets BUSY at once with a Retry-After estimate from the
@@ -45,6 +48,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import dataclasses
 import itertools
 import logging
 import math
@@ -78,12 +82,13 @@ class ServerConfig:
     max_size: int = 2048
     numba_threads: int = 0  # 0 = adaptive
     warmup: bool = True
+    split: str = "frames"  # "frames": whole frames only; "auto": bricks for a lone request
 
     @classmethod
     def from_settings(cls, s) -> "ServerConfig":
         return cls(volumes=list(s.volumes), workers=s.workers, socket=s.socket, tcp=s.render_tcp,
                    queue_length=s.queue_length, render_timeout=s.render_timeout, max_size=s.max_size,
-                   numba_threads=s.numba_threads, warmup=s.warmup)
+                   numba_threads=s.numba_threads, warmup=s.warmup, split=s.split)
 
 
 def split_count(idle: int, waiting: int, can_brick: bool) -> int:
@@ -119,6 +124,7 @@ class Worker:
     writer: asyncio.StreamWriter
     state: str = "starting"  # starting | idle | busy | dead
     request: Request | None = None
+    attempt: int = 0  # the request's attempt this worker's job belongs to
     job_started: float = 0.0
     timer: asyncio.TimerHandle | None = None
     jobs: int = 0
@@ -156,6 +162,7 @@ class RenderServer:
         self._crash_times: collections.deque[float] = collections.deque(maxlen=10)
         self._closing = False
         self._unspawned = 0
+        self._volumes: dict = {}
         self._stopped: asyncio.Event | None = None
         self.addresses: list[Address] = []
 
@@ -224,7 +231,7 @@ class RenderServer:
         if pid == 0:  # the child: never returns
             parent_sock.close()
             worker.after_fork({child_sock.fileno()})
-            worker.run(child_sock, self.store.volumes, threads, self.cfg.warmup)
+            worker.run(child_sock, self.store.volumes, threads, self.cfg.warmup, bricks=self.cfg.split != "frames")
         child_sock.close()
         reader, writer = await asyncio.open_unix_connection(sock=parent_sock, limit=1 << 20)
         w = Worker(wid, pid, reader, writer)
@@ -270,17 +277,17 @@ class RenderServer:
         if m.type == MsgType.DONE:
             self.avg_frame_s = 0.8 * self.avg_frame_s + 0.2 * dt
             w.threads = m.header.get("threads", w.threads)
-        if req is not None and not req.future.done():
-            req.results.append(m)
+        if req is not None and not req.future.done() and w.attempt == req.attempts:
+            req.results.append(m)  # (a brick of an earlier, crashed attempt is ignored)
             if len(req.results) == req.parts:
                 self._complete(req)
         self._pump()
 
     def _complete(self, req: Request) -> None:
-        """All tasks of a request are back: one frame, or (later) bricks to merge."""
+        """All tasks of a request are back: one frame, or bricks to merge."""
         if req.parts == 1:
             m = req.results[0]
-        else:  # pragma: no cover - bricks are not in the renderer yet
+        else:
             m = self._combine_bricks(req)
         if req.client_gone():
             self.stats["abandoned"] += 1
@@ -290,8 +297,64 @@ class RenderServer:
             self.stats["failed"] += 1
         req.future.set_result(m)
 
-    def _combine_bricks(self, req: Request) -> Message:  # pragma: no cover
-        raise NotImplementedError("brick tasks are dispatched only when workers announce them")
+    def _combine_bricks(self, req: Request) -> Message:
+        """The parallel product: merge the bricks' subframes (binary tree), finish, encode.
+
+        Runs in the parent's event loop (numpy + Pillow, no numba): a few ms for a 256^2
+        image, during which the loop does not accept; fine for the lone-request case the
+        bricks are used for."""
+        failed = next((m for m in req.results if m.type != MsgType.DONE), None)
+        if failed is not None:
+            return failed
+        import numpy as np
+
+        from renderer import bricks
+        from renderer.image import encode
+        from renderer.pipeline import Stage
+        from renderer.warp import Subframe
+
+        t0 = time.perf_counter()
+        h0 = req.header
+        params = RenderParams(**h0["params"])
+        parts = []
+        for m in req.results:
+            h = m.header
+            rows, cols, ch = h["acc_shape"]
+            n_acc = rows * cols * ch * 4
+            acc = np.frombuffer(m.payload, np.float32, rows * cols * ch).reshape(rows, cols, ch)
+            zf = np.frombuffer(m.payload, np.int32, rows * cols, offset=n_acc).reshape(rows, cols)
+            sub = Subframe(acc, zf, h["row0"], h["col0"], h["owned"], h["visited"])
+            parts.append(bricks.Part(h["index"], sub, [Stage(**st) for st in h["stages"]], h["ms"], h["grey"]))
+        vol = self._parent_volume(h0["volume"])
+        merged = bricks.merge(parts, params, tuple(req.results[0].header["grid"]))
+        image = bricks.finish(vol, params, merged)
+        t1 = time.perf_counter()
+        grey = all(q.grey for q in parts)
+        try:
+            data = encode(image, h0["format"], h0.get("size"), grey=grey)
+        except ValueError as e:
+            return Message(MsgType.FAIL, {"code": "bad_params", "message": str(e)})
+        t2 = time.perf_counter()
+        stages = bricks.combine_stages(parts) + [Stage("merge", "ran", (t1 - t0) * 1e3, f"binary tree of {len(parts)} subframes")]
+        header = {
+            "job": "bricks", "pid": os.getpid(), "threads": max(r.header.get("threads", 1) for r in req.results),
+            # critical path: the slowest brick, then merge + finish
+            "render_ms": round(max(q.ms for q in parts) + (t1 - t0) * 1e3, 3),
+            "frame_ms": round(max(q.ms for q in parts) + (t1 - t0) * 1e3, 3),
+            "encode_ms": round((t2 - t1) * 1e3, 3),
+            "stages": [dataclasses.asdict(st) for st in stages],
+            "stages_header": ", ".join(f"{st.name}={st.status}" for st in stages),
+            "native_shape": list(image.shape[:2]), "grey": grey, "format": h0["format"], "bytes": len(data),
+            "bricks": len(parts), "bricks_ms": [q.ms for q in parts],
+        }
+        return Message(MsgType.DONE, header, data)
+
+    def _parent_volume(self, name: str):
+        """A Volume over the shared block for merge/finish in the parent (stats only)."""
+        v = self._volumes.get(name)
+        if v is None:
+            v = self._volumes[name] = self.store[name].volume()
+        return v
 
     async def _worker_exited(self, w: Worker) -> None:
         was_ready = w.state != "starting"
@@ -373,7 +436,8 @@ class RenderServer:
     # ---- dispatch ---------------------------------------------------------------------
 
     def idle_workers(self) -> list[Worker]:
-        return [w for w in self.workers.values() if w.state == "idle"]
+        # in worker-id order, so brick i tends to land on the same worker (its brick cache)
+        return sorted((w for w in self.workers.values() if w.state == "idle"), key=lambda w: w.wid)
 
     def _pump(self) -> None:
         """Hand waiting requests to idle workers (called whenever either changes)."""
@@ -388,7 +452,7 @@ class RenderServer:
                 if not req.future.done():
                     req.future.set_result(Message(MsgType.ERROR, {"code": "gone", "message": "client went away"}))
                 continue
-            can_brick = all("brick" in w.job_types for w in idle)
+            can_brick = self.cfg.split == "auto" and all("brick" in w.job_types for w in idle)
             n = split_count(len(idle), len(self.queue), can_brick)
             req.parts, req.results = n, []
             req.attempts += 1
@@ -404,12 +468,13 @@ class RenderServer:
         if n == 1:
             return [{"job": "frame", "id": req.id, "volume": h["volume"], "params": h["params"],
                      "format": h["format"], "size": h.get("size"), "threads": threads}]
-        # pragma: no cover - bricks: every worker plans the same decomposition and renders part i
+        # bricks: every worker plans the same decomposition and renders part i
         return [{"job": "brick", "id": req.id, "volume": h["volume"], "params": h["params"],
                  "parts": n, "part": i, "threads": threads} for i in range(n)]
 
     def _start(self, w: Worker, req: Request, job: dict) -> None:
         w.state, w.request, w.job_started, w.timed_out = "busy", req, time.perf_counter(), False
+        w.attempt = req.attempts
         w.writer.writelines(frames(MsgType.JOB, job))
         w.timer = asyncio.get_running_loop().call_later(self.cfg.render_timeout, self._on_timeout, w)
 
@@ -528,6 +593,7 @@ class RenderServer:
             "configured_workers": self.cfg.workers,
             "unspawned": self._unspawned,
             "cores": self.cores,
+            "split": self.cfg.split,
             "workers": [w.info() for w in ws],
             "queue": {"waiting": len(self.queue), "capacity": self.cfg.queue_length},
             "avg_frame_ms": round(self.avg_frame_s * 1e3, 1),
@@ -663,13 +729,15 @@ def add_server_options(ap, web: bool = False) -> None:
     ap.add_argument("--queue-length", type=int, default=None, help="requests that may wait before 'busy'")
     ap.add_argument("--numba-threads", type=int, default=None, help="numba threads per job (0 = adaptive)")
     ap.add_argument("--no-warmup", action="store_true", help="skip the per-worker JIT warm-up")
+    ap.add_argument("--split", choices=("frames", "auto"), default=None,
+                    help="frames: one whole frame per worker (default); auto: a lone request is cut into bricks across idle workers")
     ap.add_argument("--log-level", default="INFO")
 
 
 def settings_from_args(ns):
     from .config import Settings
 
-    keys = ("volumes", "workers", "socket", "render_tcp", "queue_length", "numba_threads", "host", "port")
+    keys = ("volumes", "workers", "socket", "render_tcp", "queue_length", "numba_threads", "host", "port", "split")
     over = {k: getattr(ns, k) for k in keys if getattr(ns, k, None) is not None}
     if getattr(ns, "no_warmup", False):
         over["warmup"] = False

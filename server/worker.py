@@ -16,8 +16,9 @@ Life of a worker:
 Job types (``JOBS``): the header's ``job`` names the handler.
   frame   render one whole frame and encode it (PNG/GIF/NPY) *in the worker*, so encoding
           is parallel across workers and only the small encoded image crosses the socket.
-  brick   (not yet: see ``register_job`` and the report) one brick task of a decomposed
-          frame; would return a Subframe (acc float32 + zfirst int32) as the payload.
+  brick   one brick of a frame decomposed by renderer.bricks (plan / render_part); the
+          payload is the brick's Subframe (acc float32 + zfirst int32); the render server
+          merges the subframes (renderer.bricks.merge) and encodes the image.
 
 Numba threads: each job header may carry ``threads``; the server sets it to
 ``max(1, cores // busy workers)`` at dispatch, so a lone request uses every core through
@@ -111,6 +112,50 @@ def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
     return header, data
 
 
+_PLANS: dict = {}
+
+
+@register_job("brick")
+def brick_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
+    """One brick of a frame cut into ``parts`` bricks (renderer.bricks).
+
+    Every worker computes the same static plan from (volume, params, parts) - it is cheap
+    and deterministic - and renders brick ``part`` over the shared volume; the reply's
+    payload is the brick's subframe: ``acc`` (float32 [rows, cols, C]) then ``zfirst``
+    (int32 [rows, cols]); the render server merges them (binary tree) and encodes.
+    """
+    from renderer import bricks
+    from renderer.pipeline import RenderParams
+
+    name = job.get("volume")
+    if name not in volumes:
+        raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
+    try:
+        params = RenderParams(**job.get("params", {}))
+        n, i = int(job["parts"]), int(job["part"])
+    except (TypeError, ValueError, KeyError) as e:
+        raise JobError("bad_params", str(e)) from None
+    threads = _set_threads(job.get("threads"))
+    key = (name, repr(sorted(job.get("params", {}).items())), n)
+    tasks = _PLANS.get(key)
+    if tasks is None:
+        tasks = bricks.plan(volumes[name], params, n, estimate_cost=False)
+        if len(_PLANS) > 64:
+            _PLANS.clear()
+        _PLANS[key] = tasks
+    part = bricks.render_part(volumes[name], tasks[i])
+    sub = part.subframe
+    acc = np.ascontiguousarray(sub.acc, dtype=np.float32)
+    zf = np.ascontiguousarray(sub.zfirst, dtype=np.int32)
+    header = {
+        "id": job.get("id"), "job": "brick", "pid": os.getpid(), "threads": threads,
+        "index": part.index, "grid": list(tasks[i].grid), "row0": int(sub.row0), "col0": int(sub.col0),
+        "acc_shape": list(acc.shape), "owned": int(sub.owned), "visited": int(sub.visited),
+        "stages": [asdict(s) for s in part.stages], "ms": round(part.ms, 3), "grey": bool(part.grey),
+    }
+    return header, acc.tobytes() + zf.tobytes()
+
+
 # ---- warm-up ----------------------------------------------------------------------------
 
 #: (mode, classification, shading) combinations that reach every compiled kernel path.
@@ -146,8 +191,9 @@ def _variants() -> list[dict]:
     return out
 
 
-def warm_up(volumes: dict) -> float:
-    """Run every kernel path once per loaded dtype; returns the milliseconds it took."""
+def warm_up(volumes: dict, bricks: bool = False) -> float:
+    """Run every kernel path once per loaded dtype (and, for brick jobs, on brick regions,
+    which are non-contiguous views: another numba type); returns the milliseconds."""
     from renderer.image import encode
     from renderer.pipeline import RenderParams, render
 
@@ -159,8 +205,12 @@ def warm_up(volumes: dict) -> float:
             for filt, extra in itertools.product(("trilinear", "zoh"), variants):
                 if extra and mode != "composite":
                     continue
-                res = render(vol, RenderParams(rx=20.0, ry=30.0, mode=mode, classification=cls, shading=shading,
-                                               filter=filt, **extra))
+                rp = RenderParams(rx=20.0, ry=30.0, mode=mode, classification=cls, shading=shading, filter=filt, **extra)
+                res = render(vol, rp)
+                if bricks:
+                    from renderer.bricks import plan, render_part
+
+                    render_part(vol, plan(vol, rp, 2, estimate_cost=False)[1])
         encode(res.image, "png", 16, res.grey)
         encode(res.image, "gif", 16, res.grey)
     return (time.perf_counter() - t0) * 1e3
@@ -203,11 +253,11 @@ def after_fork(keep_fds: set[int]) -> None:
                 pass
 
 
-def run(chan: socket.socket, shared: dict, threads: int | None = None, warmup: bool = True) -> None:
+def run(chan: socket.socket, shared: dict, threads: int | None = None, warmup: bool = True, bricks: bool = False) -> None:
     """The worker's main loop; never returns (exits the process)."""
     code = 0
     try:
-        code = _serve(chan, shared, threads, warmup)
+        code = _serve(chan, shared, threads, warmup, bricks)
     except BaseException:  # noqa: BLE001 - a worker must never fall back into the parent's code
         traceback.print_exc()
         code = 1
@@ -219,11 +269,11 @@ def run(chan: socket.socket, shared: dict, threads: int | None = None, warmup: b
             os._exit(code)
 
 
-def _serve(chan: socket.socket, shared: dict, threads: int | None, warmup: bool) -> int:
+def _serve(chan: socket.socket, shared: dict, threads: int | None, warmup: bool, bricks: bool = False) -> int:
     chan.setblocking(True)
     volumes = {name: sv.volume() for name, sv in shared.items()}
     n = _set_threads(threads)
-    warm_ms = warm_up(volumes) if warmup else 0.0
+    warm_ms = warm_up(volumes, bricks) if warmup else 0.0
     send_message(chan, MsgType.READY, {"pid": os.getpid(), "warmup_ms": round(warm_ms, 1), "threads": n,
                                        "job_types": sorted(JOBS)})
     while True:

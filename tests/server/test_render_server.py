@@ -227,3 +227,30 @@ def test_attach_by_name_maps_the_same_block_read_only():
     finally:
         sv.close()
     assert not os.path.exists(f"/dev/shm/{sv.shm.name}")
+
+
+def test_split_auto_cuts_a_lone_request_into_bricks_and_queues_into_frames(tmp_path, phantom_path):
+    from PIL import Image
+    import io
+
+    srv = start_render_server(tmp_path, ["mri_head", phantom_path], workers=2, queue_length=8,
+                              extra_env={"PERMWEB_SPLIT": "auto"})
+    try:
+        assert srv.status()["split"] == "auto"
+        vol = load_volume("mri_head")
+        for params in ({"rx": 90.0, "tf": "mri_head", "shading": True}, {"ry": 30.0, "mode": "mip"},
+                       {"rz": 20.0, "classification": "post", "tf": "mri_head"}):
+            m = srv.render("mri_head", params, "png", 128)
+            assert m.type == MsgType.IMAGE, m.header
+            assert m.header["workers"] == 2 and len(set(m.header["worker_pids"])) == 2
+            assert "merge=ran" in m.header["stages_header"]
+            res = render(vol, RenderParams(**params))
+            ref = np.asarray(Image.open(io.BytesIO(encode(res.image, "png", 128, grey=res.grey))).convert("RGB"), int)
+            got = np.asarray(Image.open(io.BytesIO(m.payload)).convert("RGB"), int)
+            assert np.abs(ref - got).max() <= 1  # bricks equal the frame within 1e-6 before rounding
+        with ThreadPoolExecutor(6) as ex:
+            out = list(ex.map(lambda i: srv.render("mri_head", {**SLOW, "sampling": 2.0, "ry": float(i)}), range(6)))
+        assert all(m.type == MsgType.IMAGE for m in out)
+        assert 1 in {m.header["workers"] for m in out}  # with requests waiting: one whole frame per worker
+    finally:
+        srv.stop()
