@@ -29,7 +29,7 @@ import numpy as np
 from ._kernels import octree as octree_kernel
 from ._kernels import octree_ref
 
-LEAF = 8
+LEAF = 8  # a power of two: the kernel finds leaves by shifting
 #: Below this fraction of empty leaves the skipping cannot pay for its per-sample check.
 MIN_EMPTY_FRACTION = 0.10
 OCTREE_MODES = ("auto", "on", "off")

@@ -1,7 +1,8 @@
 """Volume sources: the built-in head, phantoms by name, and files (see server.readers).
 
 ``load_volume(name_or_path)`` returns a :class:`renderer.volume.Volume`.  Names are looked
-up first (``mri_head`` is the default); anything else is treated as a file path.
+up first (``mri_head`` is the default); anything else is a file or a DICOM series folder,
+read by :func:`server.readers.read_volume` (format by content, then extension).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from renderer.phantoms import PHANTOMS
+from server import readers
 from renderer.volume import Volume
 
 DEFAULT_VOLUME = "mri_head"
@@ -39,19 +41,19 @@ def load_builtin(name: str) -> Volume:
     raise KeyError(name)
 
 
-def load_volume(name_or_path: str) -> Volume:
-    """A built-in by name, else a file (``.npy`` here; more formats in server.readers)."""
+def load_volume(name_or_path: str, *, max_voxels: int | None = None, modality: str | None = None, **raw) -> Volume:
+    """A built-in by name, else a file or DICOM series directory (see server.readers).
+
+    ``raw`` passes ``raw_shape``, ``raw_dtype`` and ``raw_spacing`` through for raw files.
+    """
     if name_or_path in builtin_names():
         return load_builtin(name_or_path)
     path = Path(name_or_path)
-    if not path.is_file():
-        raise ValueError(f"volume {name_or_path!r} is neither a built-in ({', '.join(builtin_names())}) nor a readable file")
-    try:
-        from server import readers  # noqa: PLC0415 (optional until the readers land)
-    except ImportError:
-        readers = None
-    if readers is not None:
-        return readers.read_volume(path)
-    if path.suffix != ".npy":
-        raise ValueError(f"unsupported volume file {path.name!r}: expected .npy")
-    return Volume(np.load(path, allow_pickle=False), name=path.stem)
+    if not path.exists():
+        raise ValueError(f"volume {name_or_path!r} is neither a built-in ({', '.join(builtin_names())}) nor an existing file or directory")
+    kw = dict(raw)
+    if max_voxels is not None:
+        kw["max_voxels"] = max_voxels
+    if modality is not None:
+        kw["modality"] = modality
+    return readers.read_volume(path, **kw)

@@ -184,13 +184,13 @@ def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
 
 
 @njit(inline="always")
-def _leaf(p, n, bsize, nb):
-    """Leaf block of a (clamped) data coordinate along one axis."""
+def _leaf(p, n, shift, nb):
+    """Leaf block (edge ``1 << shift``) of a (clamped) data coordinate along one axis."""
     if p <= 0.0:
         return 0
     if p > n - 1:
         p = n - 1.0
-    b = int(p) // bsize
+    b = int(p) >> shift
     return b if b < nb else nb - 1
 
 
@@ -255,7 +255,7 @@ def warp_composite(
     ``data`` may be a sub-array of the volume starting at data index ``data_off`` (x, y, z);
     it must cover every reconstruction point of the owned box (renderer.bricks ensures it).
     Octree (``use_tree``): level l has dims ``tree_dims[l]`` (z, y, x) and flags
-    ``tree_empty[tree_off[l]:]`` in C order, node edge ``leaf_size << l`` voxels of ``data``;
+    ``tree_empty[tree_off[l]:]`` in C order, node edge ``leaf_size << l`` voxels of ``data`` (a power of two);
     a sample whose leaf is empty is skipped and the ray leaps to the exit of the largest
     empty node around it; a homogeneous leaf (``homog``) yields its constant ``hconst``.
     counts[row] += (samples taken, screen voxels visited, screen voxels leapt over).
@@ -274,6 +274,9 @@ def warp_composite(
     hi0, hi1, hi2 = hi[0] - o[0], hi[1] - o[1], hi[2] - o[2]
     dpx, dpy, dpz = inv_affine[0, 2], inv_affine[1, 2], inv_affine[2, 2]
     nlev = tree_dims.shape[0]
+    leaf_shift = 0
+    while (1 << leaf_shift) < leaf_size:
+        leaf_shift += 1
     for r in prange(rows):
         sy = row0 + r
         buf = np.zeros(4, dtype=np.float64)
@@ -332,9 +335,9 @@ def warp_composite(
                 pz = pz0 + dpz * rz_
                 homogeneous = False
                 if use_tree:
-                    bxl = _leaf(px, nxd, leaf_size, tree_dims[0, 2])
-                    byl = _leaf(py, nyd, leaf_size, tree_dims[0, 1])
-                    bzl = _leaf(pz, nzd, leaf_size, tree_dims[0, 0])
+                    bxl = _leaf(px, nxd, leaf_shift, tree_dims[0, 2])
+                    byl = _leaf(py, nyd, leaf_shift, tree_dims[0, 1])
+                    bzl = _leaf(pz, nzd, leaf_shift, tree_dims[0, 0])
                     if tree_empty[(bzl * tree_dims[0, 1] + byl) * tree_dims[0, 2] + bxl]:
                         # climb to the largest empty node, then leap to where the ray leaves it
                         lev = 0
