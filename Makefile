@@ -14,12 +14,21 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# Debian's chromium for the Playwright browser tests (installed when running as root, as CI
+# does; elsewhere the browser tests say they were skipped and why).
+CHROMIUM := /usr/bin/chromium
+$(CHROMIUM):
+	@if [ "$$(id -u)" = 0 ]; then \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+	  || echo "could not install chromium: browser tests will be skipped"; \
+	else echo "not root: install Debian's chromium for the browser tests"; fi
+
 run: $(STAMP)
 	$(VENV)/bin/permweb serve
 
 # The whole suite, then the JIT-free pass of the kernels on small volumes.
 # pytest's exit code 5 (no tests collected) is a failure like any other non-zero code.
-test: $(STAMP)
+test: $(STAMP) $(CHROMIUM)
 	$(PY) -m pytest -q -p no:cacheprovider
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -p no:cacheprovider -m nojit tests/renderer
 
