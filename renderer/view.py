@@ -304,11 +304,11 @@ def permute(geom: Geometry, q_xyz: np.ndarray) -> np.ndarray:
     return (p + geom.o_s).astype(np.int64)
 
 
-def unpermute(geom: Geometry, s_xyz: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`permute`: the virtual object voxel that owns screen voxel ``s``."""
-    p = np.asarray(s_xyz, dtype=np.float64) - geom.o_s
+def unpermute_table(table: np.ndarray, o_s, o, s_xyz: np.ndarray) -> np.ndarray:
+    """The inverse permutation from its parts (shear table, origins); float64 result."""
+    p = np.asarray(s_xyz, dtype=np.float64) - o_s
     p = p.copy()
-    for u, v, flip, a, b in geom.shear_table[::-1]:
+    for u, v, flip, a, b in table[::-1]:
         u, v = int(u), int(v)
         pu, pv = p[..., u], p[..., v]
         pu = pu - _round(a * pv)
@@ -317,7 +317,12 @@ def unpermute(geom: Geometry, s_xyz: np.ndarray) -> np.ndarray:
         if flip:
             pu, pv = -pu, -pv
         p[..., u], p[..., v] = pu, pv
-    return (p + geom.o).astype(np.int64)
+    return p + o
+
+
+def unpermute(geom: Geometry, s_xyz: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`permute`: the virtual object voxel that owns screen voxel ``s``."""
+    return unpermute_table(geom.shear_table, geom.o_s, geom.o, s_xyz).astype(np.int64)
 
 
 def screen_to_data(geom: Geometry, s_xyz: np.ndarray) -> np.ndarray:

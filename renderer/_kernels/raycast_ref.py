@@ -10,29 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..view import unpermute_table
 from .pps_ref import lut_lookup, shade_factor
 from .raycast import FILTER_ZOH, MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE, ZNONE
-
-
-def _round(t):
-    return np.floor(t + 0.5)
-
-
-def unpermute_points(table, o_s, o, s):
-    """s: float64 [..., 3] screen voxels -> integer virtual voxels (float64 [..., 3])."""
-    p = s - o_s
-    for k in range(2, -1, -1):
-        u, v, flip, a, b = table[k]
-        u, v = int(u), int(v)
-        pu, pv = p[..., u], p[..., v]
-        pu = pu - _round(a * pv)
-        pv = pv - _round(b * pu)
-        pu = pu - _round(a * pv)
-        if flip:
-            pu, pv = -pu, -pv
-        p = p.copy()
-        p[..., u], p[..., v] = pu, pv
-    return p + o
 
 
 def sample_points(data, p, filt):
@@ -78,7 +58,7 @@ def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, h
     owned_per_row = np.zeros(rows, dtype=np.int64)
     for sz in range(int(ns_z)):
         s = np.stack([sx, sy, np.full_like(sx, sz)], axis=-1).astype(np.float64)
-        q = unpermute_points(table, o_s, o, s)
+        q = unpermute_table(table, o_s, o, s)
         own = ((q >= lo) & (q < hi)).all(-1)
         own &= ~done
         owned_per_row += own.sum(1)
