@@ -21,13 +21,18 @@ def table(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0):
     return tf.table(st["vmin"], st["vmax"], step_ratio)
 
 
-def classify(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, backend: str = "numba"):
-    """Pre-classified volume (cached).  Returns (array, was_cached)."""
-    key = ("classified", tf.key, float(step_ratio))
+def classify(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, backend: str = "numba", region=None):
+    """Pre-classified volume, or of ``region`` = (start, stop) data index box (x, y, z),
+    cached per (TF, step, region).  Returns (array, was_cached)."""
+    key = ("classified", tf.key, float(step_ratio), region)
     hit = volume.cache.get(key)
     if hit is not None:
         return hit, True
+    data = volume.data
+    if region is not None:
+        (x0, y0, z0), (x1, y1, z1) = region
+        data = data[z0:z1, y0:y1, x0:x1]
     lut, lo, scale = table(volume, tf, step_ratio)
-    out = np.empty(volume.shape + (4,), dtype=np.float32)
-    (pps if backend == "numba" else pps_ref).classify(volume.data, lut, lo, scale, out)
+    out = np.empty(data.shape + (4,), dtype=np.float32)
+    (pps if backend == "numba" else pps_ref).classify(data, lut, lo, scale, out)
     return volume.cache.put(key, out), False

@@ -24,7 +24,6 @@ import numpy as np
 
 from . import classify as classify_stage
 from . import composite, octree as octree_stage, shade as shade_stage
-from ._kernels import pps, pps_ref
 from ._kernels.raycast import MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE
 from .gradient import GRADIENTS, gradient
 from .transfer import PRESETS, TransferFunction, preset
@@ -263,17 +262,7 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region
         tf = resolve_tf(volume, params.tf)
         grey = tf.is_grey
         if params.classification == "pre":
-            if whole:
-                classified, cached = classify_stage.classify(volume, tf, step_ratio, backend)
-            else:
-                key = ("classified", tf.key, float(step_ratio), rkey)
-                classified = volume.cache.get(key)
-                cached = classified is not None
-                if not cached:
-                    lut_r, lo_r, sc_r = classify_stage.table(volume, tf, step_ratio)
-                    classified = np.empty(tuple(b - a for a, b in zip(start[::-1], stop[::-1])) + (4,), np.float32)
-                    (pps if backend == "numba" else pps_ref).classify(volume.data[sl], lut_r, lo_r, sc_r, classified)
-                    volume.cache.put(key, classified)
+            classified, cached = classify_stage.classify(volume, tf, step_ratio, backend, None if whole else rkey)
             stages.append(Stage("classify", "cached" if cached else "ran", clock.lap(), f"pre-classification, tf {tf.name}"))
             if params.shading:
                 data4 = shade_stage.shade(classified, grad, light, lighting, backend)
