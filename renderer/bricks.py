@@ -33,7 +33,7 @@ import numpy as np
 
 from . import composite
 from .pipeline import RenderParams, RenderResult, Stage, prepare, render_plan, warp_stage
-from .view import PERM_MARGIN, Geometry, make_geometry
+from .view import Geometry, make_geometry
 from .volume import Volume
 from .warp import Subframe
 
@@ -99,7 +99,7 @@ def data_region(geom: Geometry, lo, hi) -> tuple[tuple[int, int, int], tuple[int
     c = (n - 1) / 2.0
     p_lo = (np.asarray(lo, float) - geom.cv) * scale + c
     p_hi = (np.asarray(hi, float) - 1 - geom.cv) * scale + c
-    m = np.ceil(PERM_MARGIN * scale) + 2
+    m = np.ceil(geom.margin * scale) + 2
     start = np.clip(np.floor(p_lo - m), 0, n).astype(int)
     stop = np.clip(np.ceil(p_hi + m) + 1, 0, n).astype(int)
     return tuple(int(v) for v in start), tuple(int(v) for v in stop)  # type: ignore[return-value]

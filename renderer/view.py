@@ -82,6 +82,19 @@ def reduce_angle(deg: float) -> float:
     return r + 0.0  # turn -0.0 into 0.0
 
 
+def displacement_bound(shears) -> float:
+    """A-priori bound (voxels, L2) on |Perm(q) - exact(q)| for these shear factors: per
+    rounded axis rotation (|S3 S2| + |S3| + 1) / 2; exact factors (0, +-1) round nothing."""
+    total = 0.0
+    for s in shears:
+        if s.a in (0.0, 1.0, -1.0) and s.b in (0.0, 1.0, -1.0):
+            continue
+        s3 = np.array([[1.0, s.a], [0.0, 1.0]])
+        s2 = np.array([[1.0, 0.0], [s.b, 1.0]])
+        total += 0.5 * (np.linalg.norm(s3 @ s2, 2) + np.linalg.norm(s3, 2) + 1.0)
+    return total
+
+
 @dataclass(frozen=True)
 class AxisShear:
     """One axis rotation as (optional 180-degree flip) + three rounded shears."""
@@ -174,7 +187,9 @@ class Geometry:
         relative to the integer screen origin: p = inv_affine[:, :3] @ (s - o_s) + inv_affine[:, 3].
         (Relative to o_s the offset is exact wherever the geometry is, so points that lie
         exactly on k + 1/2 stay there and zero-order hold breaks the tie by floor(p + 1/2).)
-      ray_dir_virtual: R^-1 e_z, the ray direction in virtual units per screen step.
+      margin: this view's bound on the permutation's displacement (+1/4 for c_s), rounded
+        up; rays are clipped to the owned box grown by it.  The screen box itself always
+        uses the worst case PERM_MARGIN, so its size does not change with the angle.
     """
 
     data_shape_zyx: tuple[int, int, int]
@@ -191,6 +206,7 @@ class Geometry:
     shear_table: np.ndarray
     inv_affine: np.ndarray
     virt_affine: np.ndarray
+    margin: int = PERM_MARGIN
 
     @property
     def image_shape(self) -> tuple[int, int]:
@@ -259,7 +275,9 @@ def make_geometry(
     inv_affine = np.concatenate([A, t[:, None]], axis=1)
     # virtual point q = Rinv (s - c_s) + cv
     virt_affine = np.concatenate([Rinv, (cv - Rinv @ c_s)[:, None]], axis=1)
-    table = np.array([[s.u, s.v, float(s.flip), s.a, s.b] for s in view.shears()], dtype=np.float64)
+    shears = view.shears()
+    table = np.array([[s.u, s.v, float(s.flip), s.a, s.b] for s in shears], dtype=np.float64)
+    margin = min(PERM_MARGIN, int(math.ceil(displacement_bound(shears) + 0.25)))
     return Geometry(
         data_shape_zyx=shape,
         spacing_zyx=sp,
@@ -275,6 +293,7 @@ def make_geometry(
         shear_table=table,
         inv_affine=inv_affine,
         virt_affine=virt_affine,
+        margin=margin,
     )
 
 

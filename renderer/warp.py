@@ -19,7 +19,7 @@ import numpy as np
 from ._kernels import raycast, raycast_ref
 from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
 from .octree import disabled
-from .view import PERM_MARGIN, Geometry
+from .view import Geometry
 
 FILTERS = {"zoh": FILTER_ZOH, "trilinear": FILTER_TRILINEAR}
 
@@ -47,7 +47,7 @@ def screen_window(geom: Geometry, lo, hi) -> tuple[int, int, int, int]:
     hi = np.asarray(hi, dtype=np.float64) - 1.0
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     s = (corners - geom.cv) @ geom.R.T + geom.c_s
-    m = PERM_MARGIN + 1
+    m = geom.margin + 1
     c0 = max(0, int(np.floor(s[:, 0].min())) - m)
     c1 = min(int(geom.ns[0]), int(np.ceil(s[:, 0].max())) + m + 1)
     r0 = max(0, int(np.floor(s[:, 1].min())) - m)
@@ -98,7 +98,7 @@ def warp_composite(
     if rows and cols:
         kern(
             data4, np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
-            geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(PERM_MARGIN),
+            geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
             int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), bool(shading), light,
             float(ka), float(kd), float(ks), float(sh), float(ert),
             use_tree, t.empty, t.offsets, t.dims, int(t.leaf_size), t.homog, t.hconst,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from renderer.view import (
-    PERM_DISPLACEMENT_BOUND, View, axis_shear, data_to_screen, make_geometry, permute, reduce_angle,
+    PERM_DISPLACEMENT_BOUND, View, axis_shear, data_to_screen, displacement_bound, make_geometry, permute, reduce_angle,
     rotation_matrix, screen_to_data, unpermute,
 )
 from tests.conftest import SHAPES, SPECIAL_ANGLES, angle_triples
@@ -33,6 +33,8 @@ def check_bijection(shape, angles):
     # never farther from the exact rotation than the a-priori bound
     disp = np.linalg.norm(s - data_to_screen(g, q.astype(float)), axis=1)
     assert disp.max() <= PERM_DISPLACEMENT_BOUND, (angles, disp.max())
+    # and within this view's own (tighter) bound, which the kernel clips rays with
+    assert disp.max() <= displacement_bound(g.view.shears()) + 1e-9, (angles, disp.max())
     return disp.max()
 
 
