@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench report install clean
+.PHONY: run test bench report bench-all install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,16 @@ test: $(STAMP) $(CHROMIUM)
 
 bench: $(STAMP)
 	$(PY) bench/bench_core.py
+
+# Regenerates docs/accuracy.md and its plots from scratch (3-4 minutes here, at most ~10; QUICK=1 for a ~1 minute run).
+report: $(STAMP)
+	$(PY) bench/report.py $(if $(QUICK),--quick)
+
+# Every benchmark, full size (their tables go to stdout).
+bench-all: $(STAMP)
+	$(PY) bench/bench_core.py
+	$(PY) bench/bench_octree.py
+	$(PY) bench/bench_mimd.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

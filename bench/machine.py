@@ -23,3 +23,47 @@ def describe() -> str:
         f"{model}, {os.cpu_count()} cores, numba {numba.__version__} with {numba.get_num_threads()} threads, "
         f"numpy {numpy.__version__}, Python {platform.python_version()}, {platform.system()} {platform.release()}"
     )
+
+
+def _spin(n: int) -> float:
+    import time
+
+    t = time.perf_counter()
+    s = 0
+    for i in range(n):
+        s += i
+    return time.perf_counter() - t
+
+
+def _spin_into(q, n: int) -> None:
+    q.put(_spin(n))
+
+
+def effective_cores(workers: int = 2, n: int = 2_000_000) -> float:
+    """How many cores this VM actually gave at this moment: ``workers`` processes spin the
+    same loop at once; ``workers * t(one alone) / mean t(each of them)`` (at most
+    ``workers``).  The machine is shared: a value near 1 on 2 cores means the other core
+    was busy elsewhere, and every parallel speedup measured then is capped near 1."""
+    import multiprocessing as mp
+
+    t1 = min(_spin(n) for _ in range(2))
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    procs = [ctx.Process(target=_spin_into, args=(q, n)) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    ts = [q.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return min(float(workers), workers * t1 / (sum(ts) / len(ts)))
+
+
+def describe_load() -> str:
+    """One line: the effective parallelism right now (2 processes) and the load average."""
+    import os
+
+    try:
+        la = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        la = "?"
+    return f"effective cores now (2 spinning processes): {effective_cores():.2f} of {os.cpu_count()}; load average {la}"
