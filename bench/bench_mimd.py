@@ -57,7 +57,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import fmt_table, interleaved, median, twin  # noqa: E402
-from bench.machine import describe, describe_load, effective_cores  # noqa: E402
+from bench.machine import code_version, describe, describe_load, effective_cores  # noqa: E402
 from renderer import bricks  # noqa: E402
 from renderer.image import to_pil  # noqa: E402
 from renderer.phantoms import shepp_logan  # noqa: E402
@@ -317,6 +317,7 @@ def main(argv=None) -> int:
     if ns.quick:
         frames = {n: 3 for n in sizes}
     print(f"# machine: {describe()}")
+    print(f"# {code_version()}")
     print(f"# before: {describe_load()}")
     print("# THIS MACHINE HAS 2 CORES: 4 workers are oversubscribed; no speedup above 2 is possible.")
     print("# eff. cores = bench.machine.effective_cores() measured just before each (size, filter) block: the VM is")

@@ -38,7 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import fmt_table, interleaved, median, pooled_rms, rms255, twin  # noqa: E402
-from bench.machine import describe, describe_load  # noqa: E402
+from bench.machine import code_version, describe, describe_load  # noqa: E402
 from renderer import octree as octree_mod  # noqa: E402
 from renderer.phantoms import shepp_logan  # noqa: E402
 from renderer.pipeline import RenderParams, prepare, render  # noqa: E402
@@ -181,6 +181,7 @@ def main(argv=None) -> int:
     if ns.quick:
         head_views, ph_views, sizes, frames = HEAD_VIEWS[:2], PHANTOM_VIEWS[:2], [128], 1
     print(f"# machine: {describe()}")
+    print(f"# {code_version()}")
     print(f"# before: {describe_load()}")
     head = builtin_head()
     t2 = table2(head, head_views, frames)

@@ -67,3 +67,20 @@ def describe_load() -> str:
     except OSError:
         la = "?"
     return f"effective cores now (2 spinning processes): {effective_cores():.2f} of {os.cpu_count()}; load average {la}"
+
+
+def code_version() -> str:
+    """The commit the renderer was measured at, and whether renderer/ had local changes
+    (the work tree is shared: numbers belong to the code that was there when they ran)."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                             timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "renderer"], cwd=root, capture_output=True, text=True,
+                               timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "code: unknown (no git)"
+    return f"code: commit {rev or '?'}" + (", renderer/ with uncommitted changes" if dirty else ", renderer/ clean")

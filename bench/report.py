@@ -40,7 +40,7 @@ import matplotlib.ticker  # noqa: E402
 
 from bench import bench_mimd, bench_octree  # noqa: E402
 from bench.common import fmt_table, interleaved, median, pooled_rms, rms255, to_reference_grid, twin  # noqa: E402
-from bench.machine import describe, describe_load  # noqa: E402
+from bench.machine import code_version, describe, describe_load  # noqa: E402
 from renderer.accuracy import METHODS, measure  # noqa: E402
 from renderer.phantoms import Cube, Sphere  # noqa: E402
 from renderer.pipeline import RenderParams, render  # noqa: E402
@@ -430,8 +430,8 @@ def section_scaling(cfg: Config, out: Path) -> str:
         "(bricks.merge, binary tree) and finished. Every frame is a new view (ry += 7 degrees); a brick's data region is view-independent (object space), so each "
         "worker keeps its bricks' classified regions cached across frames while they fit its Volume's 4-entry LRU (4 bricks "
         "per worker, octree off: they do; *PPS ms* summed over bricks). *visited/sample* = screen voxels whose ownership the "
-        "warp tested per sample (each brick's rays are clipped to its box grown by the 7-voxel permutation margin: the "
-        "per-brick overhead). The renderer's native image is the volume's bounding-sphere canvas (*native image*); each "
+        "warp tested per sample (each brick's rays are clipped to its box grown by the view's permutation displacement "
+        "bound, at most 7 voxels: the per-brick overhead). The renderer's native image is the volume's bounding-sphere canvas (*native image*); each "
         "frame is resized to 256^2 after compositing (a 2-D Lanczos resize, inside the timed frame), as the paper's output. "
         f"Frames per size: {t.frames}, median after one warm-up, runs interleaved. Largest |bricked - single| pixel "
         f"difference over all frames: {t.max_diff:.1e}.",
@@ -623,6 +623,7 @@ def run(cfg: Config, out_dir: Path | str, sections=None, log=print) -> Path:
         "recomputed in one run.",
         "",
         f"* machine: {describe()}",
+        f"* {code_version()} (at the start of the run)",
         f"* load: before the run {load_before}; after it {load_after}. The VM is shared with other developers' "
         "test runs, so parallel speedups are capped by what the second core had free (bench.machine.effective_cores).",
         f"* run: `{cfg.name}` configuration, {total:.0f} s ({', '.join(took)}), {time.strftime('%Y-%m-%d %H:%M %Z')}",
