@@ -19,12 +19,27 @@ from .view import check_shape, check_spacing
 PERCENTILES = (50, 75, 90, 98, 99)
 
 
-class LRU:
-    """A small thread-safe least-recently-used cache for derived volumes (gradient, classified)."""
+#: Derived data (gradients, classified regions, octrees) a Volume may keep, in bytes.
+CACHE_BYTES = 1 << 30
 
-    def __init__(self, maxsize: int = 4):
-        self.maxsize = maxsize
+
+def _nbytes(value) -> int:
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    arrays = [v for v in getattr(value, "__dict__", {}).values() if isinstance(v, np.ndarray)]
+    return sum(a.nbytes for a in arrays) + 64
+
+
+class LRU:
+    """A thread-safe least-recently-used cache for derived volumes, bounded by bytes.
+
+    Bounded by size rather than entry count: one frame split into P bricks keeps about two
+    entries per brick (classified region, octree), and each is reused at every view."""
+
+    def __init__(self, maxbytes: int = CACHE_BYTES):
+        self.maxbytes = maxbytes
         self._d: OrderedDict = OrderedDict()
+        self._size: dict = {}
         self._lock = threading.Lock()
 
     def get(self, key):
@@ -36,11 +51,18 @@ class LRU:
 
     def put(self, key, value):
         with self._lock:
+            if key in self._d:
+                del self._d[key]
             self._d[key] = value
-            self._d.move_to_end(key)
-            while len(self._d) > self.maxsize:
-                self._d.popitem(last=False)
+            self._size[key] = _nbytes(value)
+            while len(self._d) > 1 and sum(self._size.values()) > self.maxbytes:
+                old, _ = self._d.popitem(last=False)
+                del self._size[old]
         return value
+
+    @property
+    def nbytes(self) -> int:
+        return sum(self._size.values())
 
     def __len__(self) -> int:
         return len(self._d)

@@ -98,3 +98,27 @@ def test_sampling_refines_the_grid_and_corrects_opacity(vol):
     diff = np.abs(native.image[..., 3] - alpha_fine)
     assert native.image[..., 3].max() > 0.3  # the sphere is really there
     assert diff.max() <= 0.05 and diff.mean() <= 0.005, (diff.max(), diff.mean())
+
+
+def test_bricked_frames_reuse_every_bricks_preprocessing():
+    """16 bricks keep their classified regions and octrees between views (bounded by bytes,
+    not by entry count)."""
+    from renderer import bricks
+
+    vol = Volume(sphere(24)[0])
+    p = RenderParams(20, -30, 10, tf="grey", octree="on")
+    bricks.render_bricked(vol, p, 16)
+    again = bricks.render_bricked(vol, p.with_(ry=40), 16)
+    status = {s.name: s.status for s in again.stages}
+    assert status["classify"] == "cached" and status["octree"] == "cached"
+
+
+def test_cache_is_bounded_by_bytes():
+    from renderer.volume import LRU
+
+    c = LRU(maxbytes=1000)
+    for i in range(10):
+        c.put(i, np.zeros(100, np.uint8))
+    assert len(c) == 10
+    c.put("big", np.zeros(900, np.uint8))
+    assert c.nbytes <= 1000 and c.get("big") is not None and c.get(0) is None
