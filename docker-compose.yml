@@ -26,15 +26,18 @@ x-image: &image
   environment:
     PERMWEB_SOCKET: /run/permweb/render.sock
     PERMWEB_VOLUMES: mri_head
+    # uploads: the web tier writes them here, the render server reads them from here
+    PERMWEB_DATA_ROOT: /var/lib/permweb/volumes
   volumes:
     - render-socket:/run/permweb
+    - volume-data:/var/lib/permweb
 
 services:
   render-server:
     <<: *image
     command: ["permweb", "render-server", "--socket", "/run/permweb/render.sock"]
     network_mode: none
-    shm_size: "512m"  # the volumes live in /dev/shm (Docker's default is 64 MB)
+    shm_size: "512m"  # the volumes (uploads included) live in /dev/shm (Docker's default is 64 MB)
     healthcheck:
       # exit 0 once at least one worker has finished its JIT warm-up
       test: ["CMD", "permweb", "status", "--socket", "/run/permweb/render.sock"]
@@ -60,3 +63,4 @@ services:
 
 volumes:
   render-socket:
+  volume-data:

@@ -18,6 +18,21 @@ docker-compose services and the tests agree on names and defaults:
   PERMWEB_RETRY_AFTER     minimum Retry-After seconds on 503
   PERMWEB_SPLIT           frames (default) | auto: cut a lone request into bricks across
                           the idle workers (see server/render_server.py)
+  PERMWEB_DATA_ROOT       where uploaded volumes are stored (default
+                          $XDG_CACHE_HOME/permweb/volumes, i.e. ~/.cache/permweb/volumes); the
+                          web tier writes there, the render server reads there, nothing else
+  PERMWEB_MAX_UPLOAD_BYTES  largest upload (all files of one upload together; 413 past it), 1 GiB
+  PERMWEB_MAX_VOXELS      largest volume a reader accepts (checked from the header), 64 Mi voxels
+  PERMWEB_INGEST_TIMEOUT  seconds the render server's reader helper may take for one upload
+  PERMWEB_CALIBRATION_FRAMES  timed frames per candidate setting in quality=auto calibration (3)
+  PERMWEB_CALIBRATION_ANGLES  view angles per calibration, 1 or 2 (2)
+  PERMWEB_CALIBRATION_TIMEOUT seconds a calibrating job may take before its worker is killed
+
+Why the data root defaults to the user's cache rather than the repository's ./data: the
+package also runs installed (no repository, maybe a read-only site-packages), the render
+server and the web tier must agree on it whatever their working directories, and uploads
+are per-user data that must never land in the source tree.  docker-compose sets it to a
+named volume both services mount.
 """
 
 from __future__ import annotations
@@ -31,6 +46,8 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from renderer.image import MAX_SIZE
+from server.readers import DEFAULT_MAX_VOXELS
+from server.storage import DEFAULT_MAX_BYTES
 
 
 def default_socket() -> str:
@@ -38,6 +55,12 @@ def default_socket() -> str:
     xdg = os.environ.get("XDG_RUNTIME_DIR")
     base = os.path.join(xdg, "permweb") if xdg else os.path.join(tempfile.gettempdir(), f"permweb-{os.getuid()}")
     return os.path.join(base, "render.sock")
+
+
+def default_data_root() -> str:
+    """$XDG_CACHE_HOME/permweb/volumes, else ~/.cache/permweb/volumes."""
+    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(cache, "permweb", "volumes")
 
 
 class Settings(BaseSettings):
@@ -57,6 +80,13 @@ class Settings(BaseSettings):
     retry_after: int = Field(1, ge=1, le=3600)
     warmup: bool = True
     split: Literal["frames", "auto"] = "frames"
+    data_root: str = Field(default_factory=default_data_root, min_length=1)
+    max_upload_bytes: int = Field(DEFAULT_MAX_BYTES, ge=1)
+    max_voxels: int = Field(DEFAULT_MAX_VOXELS, ge=1)
+    ingest_timeout: float = Field(300.0, gt=0)
+    calibration_frames: int = Field(3, ge=1, le=20)
+    calibration_angles: int = Field(2, ge=1, le=2)
+    calibration_timeout: float = Field(900.0, gt=0)
 
     @field_validator("volumes", mode="before")
     @classmethod

@@ -29,11 +29,22 @@ Conversation (web tier -> render server), one request per connection:
                                                | ERROR {code, message, [field, allowed]}
   STATUS {}                                    -> STATUS_REPLY {workers, queue, memory, ...}
   VOLUMES {}                                   -> VOLUMES_REPLY {volumes: [...]}
+  ADD_VOLUME {name}                            -> VOLUME_ADDED {volume: {...}} | ERROR
+      (read the stored upload ``name`` from the data root into shared memory)
+  DROP_VOLUME {name}                           -> VOLUME_DROPPED {name} | ERROR
+  QUALITY {volume, params}                     -> QUALITY_REPLY {calibration table} | BUSY | ERROR
 The client closing its end while a RENDER is queued means "gone away": the job is dropped.
+A RENDER header may carry ``quality: {budget_ms}`` (quality=auto, see render_server.py).
 
 Conversation (render server -> worker), over a socketpair, one job at a time:
-  JOB {job: "frame" | "brick", id, ...}        -> DONE {id, ...} + bytes | FAIL {id, code, message}
+  JOB {job: "frame" | "brick" | "calibrate", id, ...}
+                                               -> DONE {id, ...} + bytes | FAIL {id, code, message}
+  ADD_VOLUME {descriptor}                      -> VOLUME_ADDED {name, [error]}   (map a new block)
+  DROP_VOLUME {name}                           -> VOLUME_DROPPED {name}          (unmap it)
   (worker, once after start-up and warm-up)    -> READY {pid, warmup_ms}
+
+Messages 9-14 were added without a version change: a peer that does not know them answers
+"unknown message type" and everything else keeps working.
 """
 
 from __future__ import annotations
@@ -66,6 +77,12 @@ class MsgType(enum.IntEnum):
     STATUS_REPLY = 6
     VOLUMES = 7
     VOLUMES_REPLY = 8
+    ADD_VOLUME = 9
+    VOLUME_ADDED = 10
+    DROP_VOLUME = 11
+    VOLUME_DROPPED = 12
+    QUALITY = 13
+    QUALITY_REPLY = 14
     # render server <-> worker
     JOB = 16
     DONE = 17

@@ -37,6 +37,22 @@ recent frame times.  A client that closes its connection while its request waits
 dropped from the queue (counted in ``stats.dropped``) and never rendered; if it goes
 while its frame is being rendered the result is discarded (``stats.abandoned``).
 
+Volumes at run time (uploads).  The web tier stores an upload in the data root
+(server/storage.py) and sends ADD_VOLUME {name}.  The parent resolves the name through
+``Storage.source`` (strictly inside the data root, no symbolic links) and forks a
+short-lived *reader helper* that runs ``readers.read_volume`` (a big DICOM series takes
+seconds; the event loop goes on serving meanwhile), computes the value statistics, and
+streams header + voxels back over a socketpair; the parent copies them into a new
+shared-memory block (its own, like the start-up volumes), registers the name, and sends
+each live worker ADD_VOLUME {descriptor} on its channel (the worker maps the block by name,
+read-only, without the resource tracker).  A worker forked later inherits the block like
+any other.  A worker is not given a job while such a message is unanswered.  DROP_VOLUME
+{name} removes the name (new requests: unknown volume), fails its queued requests
+(``volume_deleted``), tells the workers to unmap it and unlinks the block; frames being
+rendered from it finish (their pages stay until unmapped).  Only uploads can be dropped:
+built-ins and ``--volume`` files are refused (``forbidden``).  Stored uploads are loaded
+again at start-up (a broken one is logged and skipped).
+
 Failures: a job that raises in a worker is answered with ERROR and the worker carries on;
 a worker that dies (its channel reaches EOF) is reaped and replaced, and the request it
 was rendering is retried once on another worker (then ERROR worker_crashed) - a second
@@ -62,7 +78,9 @@ from dataclasses import dataclass, field
 from renderer.pipeline import RenderParams  # imported before forking: numba's modules are shared
 
 from . import memstat, worker
-from .protocol import Address, Message, MsgType, ProtocolError, frames, read_message, write_message
+from .protocol import Address, Message, MsgType, ProtocolError, frames, read_message, send_message, write_message
+from .readers import DEFAULT_MAX_VOXELS
+from .scene import params_from_json
 from .shm import VolumeStore
 
 log = logging.getLogger("permweb.render_server")
@@ -83,12 +101,16 @@ class ServerConfig:
     numba_threads: int = 0  # 0 = adaptive
     warmup: bool = True
     split: str = "frames"  # "frames": whole frames only; "auto": bricks for a lone request
+    data_root: str | None = None  # stored uploads (None: no uploads)
+    max_voxels: int = DEFAULT_MAX_VOXELS
+    ingest_timeout: float = 300.0
 
     @classmethod
     def from_settings(cls, s) -> "ServerConfig":
         return cls(volumes=list(s.volumes), workers=s.workers, socket=s.socket, tcp=s.render_tcp,
                    queue_length=s.queue_length, render_timeout=s.render_timeout, max_size=s.max_size,
-                   numba_threads=s.numba_threads, warmup=s.warmup, split=s.split)
+                   numba_threads=s.numba_threads, warmup=s.warmup, split=s.split, data_root=s.data_root,
+                   max_voxels=s.max_voxels, ingest_timeout=s.ingest_timeout)
 
 
 def split_count(idle: int, waiting: int, can_brick: bool) -> int:
@@ -134,9 +156,10 @@ class Worker:
     threads: int | None = None
     job_types: tuple[str, ...] = ("frame",)
     timed_out: bool = False
+    control: int = 0  # ADD_VOLUME / DROP_VOLUME messages not yet answered (no job meanwhile)
 
     def info(self) -> dict:
-        return {"id": self.wid, "pid": self.pid, "state": self.state, "jobs": self.jobs,
+        return {"id": self.wid, "pid": self.pid, "state": self.state, "jobs": self.jobs, "pending_control": self.control,
                 "busy_s": round(self.busy_s, 3), "warmup_ms": self.warmup_ms, "threads": self.threads,
                 "job_types": list(self.job_types), "age_s": round(time.time() - self.spawned, 1)}
 
@@ -165,20 +188,50 @@ class RenderServer:
         self._volumes: dict = {}
         self._stopped: asyncio.Event | None = None
         self.addresses: list[Address] = []
+        self._adding: set[str] = set()
+        self.storage = None
+        if cfg.data_root:
+            from .storage import Storage
+
+            self.storage = Storage(cfg.data_root)
 
     # ---- start-up ---------------------------------------------------------------------
 
     def load_volumes(self) -> None:
-        """Load every configured volume once and place it in shared memory."""
-        from .volumes import load_volume
+        """Load every configured volume once and place it in shared memory, then the
+        uploads stored in the data root (one that does not read is logged and skipped)."""
+        from .volumes import builtin_names, load_volume
 
         for spec in self.cfg.volumes:
             t0 = time.perf_counter()
-            vol = load_volume(spec)
-            sv = self.store.add(vol)
+            vol = load_volume(spec, max_voxels=self.cfg.max_voxels)
+            sv = self.store.add(vol, origin="builtin" if spec in builtin_names() else "file")
             del vol
-            log.info("volume %s: %s %s, %.1f MB in shm %s (%.0f ms)", sv.name, "x".join(map(str, sv.shape)), sv.dtype,
-                     sv.nbytes / 1e6, sv.shm.name, (time.perf_counter() - t0) * 1e3)
+            self._log_volume(sv, t0)
+        if self.storage is None:
+            return
+        from . import readers
+        from .storage import StorageError
+
+        for name in self.storage.names():
+            t0 = time.perf_counter()
+            if name in self.store or name in builtin_names():
+                log.warning("stored volume %s not loaded: the name is taken by a built-in or --volume", name)
+                continue
+            try:
+                path, kw = self.storage.source(name)
+                vol = readers.read_volume(path, max_voxels=self.cfg.max_voxels, **kw)
+            except (StorageError, ValueError, OSError) as e:
+                log.warning("stored volume %s not loaded: %s", name, e)
+                continue
+            sv = self.store.add(vol, name, origin="upload")
+            del vol
+            self._log_volume(sv, t0)
+
+    @staticmethod
+    def _log_volume(sv, t0: float) -> None:
+        log.info("volume %s (%s): %s %s, %.1f MB in shm %s (%.0f ms)", sv.name, sv.origin, "x".join(map(str, sv.shape)),
+                 sv.dtype, sv.nbytes / 1e6, sv.shm.name, (time.perf_counter() - t0) * 1e3)
 
     async def start(self) -> None:
         self._stopped = asyncio.Event()
@@ -227,6 +280,7 @@ class RenderServer:
         if threading.active_count() > 1:
             log.warning("forking with %d threads alive; locks they hold would stay locked in the worker",
                         threading.active_count())
+        forked = {name: sv.shm.name for name, sv in self.store.volumes.items()}
         pid = os.fork()
         if pid == 0:  # the child: never returns
             parent_sock.close()
@@ -237,6 +291,13 @@ class RenderServer:
         w = Worker(wid, pid, reader, writer)
         self.workers[wid] = w
         self.stats["spawned"] += 1
+        # volumes added or dropped between the fork and now never reached this worker
+        for name, shm_name in forked.items():
+            if self.store.volumes.get(name) is None or self.store[name].shm.name != shm_name:
+                self._control(w, MsgType.DROP_VOLUME, {"name": name})
+        for name, sv in self.store.volumes.items():
+            if forked.get(name) != sv.shm.name:
+                self._control(w, MsgType.ADD_VOLUME, sv.descriptor())
         self._task(self._worker_loop(w))
         log.info("worker %d forked: pid %d", wid, pid)
         return w
@@ -259,6 +320,13 @@ class RenderServer:
                         await self._spawn()
                 elif m.type in (MsgType.DONE, MsgType.FAIL):
                     self._job_finished(w, m)
+                elif m.type in (MsgType.VOLUME_ADDED, MsgType.VOLUME_DROPPED):
+                    w.control = max(0, w.control - 1)
+                    if m.header.get("error"):
+                        log.error("worker %d could not map volume %s (%s): replacing it", w.wid, m.header.get("name"),
+                                  m.header["error"])
+                        _kill(w.pid)  # its replacement inherits the block at fork
+                    self._pump()
                 else:
                     log.warning("worker %d sent unexpected %s", w.wid, m.type.name)
         except (ProtocolError, ConnectionError, OSError) as e:
@@ -315,7 +383,8 @@ class RenderServer:
 
         t0 = time.perf_counter()
         h0 = req.header
-        params = RenderParams(**h0["params"])
+        sv = self.store.volumes.get(h0["volume"])
+        params = params_from_json(h0["params"], sv.stats if sv else None)
         parts = []
         for m in req.results:
             h = m.header
@@ -325,7 +394,10 @@ class RenderServer:
             zf = np.frombuffer(m.payload, np.int32, rows * cols, offset=n_acc).reshape(rows, cols)
             sub = Subframe(acc, zf, h["row0"], h["col0"], h["owned"], h["visited"])
             parts.append(bricks.Part(h["index"], sub, [Stage(**st) for st in h["stages"]], h["ms"], h["grey"]))
-        vol = self._parent_volume(h0["volume"])
+        try:
+            vol = self._parent_volume(h0["volume"])
+        except KeyError:
+            return Message(MsgType.FAIL, {"code": "volume_deleted", "message": f"volume {h0['volume']!r} was deleted"})
         merged = bricks.merge(parts, params, tuple(req.results[0].header["grid"]))
         image = bricks.finish(vol, params, merged)
         t1 = time.perf_counter()
@@ -437,7 +509,7 @@ class RenderServer:
 
     def idle_workers(self) -> list[Worker]:
         # in worker-id order, so brick i tends to land on the same worker (its brick cache)
-        return sorted((w for w in self.workers.values() if w.state == "idle"), key=lambda w: w.wid)
+        return sorted((w for w in self.workers.values() if w.state == "idle" and not w.control), key=lambda w: w.wid)
 
     def _pump(self) -> None:
         """Hand waiting requests to idle workers (called whenever either changes)."""
@@ -498,6 +570,12 @@ class RenderServer:
                 await write_message(writer, MsgType.STATUS_REPLY, self.status(bool(m.header.get("memory"))))
             elif m.type == MsgType.VOLUMES:
                 await write_message(writer, MsgType.VOLUMES_REPLY, {"volumes": self.store.describe()})
+            elif m.type == MsgType.ADD_VOLUME:
+                r = await self.add_volume(m.header.get("name"))
+                await write_message(writer, r.type, r.header)
+            elif m.type == MsgType.DROP_VOLUME:
+                r = self.drop_volume(m.header.get("name"))
+                await write_message(writer, r.type, r.header)
             else:
                 await write_message(writer, MsgType.ERROR, {"code": "protocol", "message": f"unexpected {m.type.name}"})
         except (ConnectionError, BrokenPipeError):
@@ -525,7 +603,7 @@ class RenderServer:
         if not isinstance(params, dict):
             return Message(MsgType.ERROR, {"code": "bad_params", "field": "params", "message": "params must be an object"})
         try:
-            RenderParams(**params)
+            params_from_json(params, self.store[name].stats)
         except (TypeError, ValueError) as e:
             msg = str(e)
             fld = next((k for k in params if msg.startswith(k) or f"'{k}'" in msg), None)
@@ -580,6 +658,138 @@ class RenderServer:
             await write_message(writer, MsgType.IMAGE, h, res.payload)
         else:
             await write_message(writer, MsgType.ERROR, res.header)
+
+    # ---- volumes at run time -----------------------------------------------------------
+
+    def _control(self, w: Worker, mtype: MsgType, header: dict) -> None:
+        """An ADD_VOLUME / DROP_VOLUME on a worker's channel (ordered with its jobs)."""
+        if w.state == "dead":
+            return
+        w.control += 1
+        w.writer.writelines(frames(mtype, header))
+
+    async def add_volume(self, name) -> Message:
+        """ADD_VOLUME: read stored upload ``name`` (in a forked helper) into shared memory."""
+        from .storage import NotFound, StorageError, validate_name
+        from .volumes import builtin_names
+
+        def err(code, message, **kw):
+            return Message(MsgType.ERROR, {"code": code, "message": message, **kw})
+
+        try:
+            validate_name(name)
+        except StorageError as e:
+            return err("bad_name", str(e), field="name")
+        if self.storage is None:
+            return err("no_data_root", "this render server has no data root; uploads are off")
+        if name in self.store or name in self._adding or name in builtin_names():
+            return err("already_exists", f"volume {name!r} is already loaded", field="name")
+        if self._closing:
+            return err("shutting_down", "render server is shutting down")
+        self._adding.add(name)
+        try:
+            try:
+                path, kw = self.storage.source(name)
+            except NotFound as e:
+                return err("not_found", str(e), field="name")
+            except StorageError as e:
+                return err("bad_volume", str(e))
+            t0 = time.perf_counter()
+            res = await self._read_in_helper(name, path, kw)
+            if isinstance(res, Message):
+                self.stats["uploads_rejected"] += 1
+                return res
+            if self._closing:
+                res.close()
+                return err("shutting_down", "render server is shutting down")
+            self.store.register(res)
+            for w in list(self.workers.values()):
+                self._control(w, MsgType.ADD_VOLUME, res.descriptor())
+            self.stats["uploads_added"] += 1
+            self._log_volume(res, t0)
+            return Message(MsgType.VOLUME_ADDED, {"volume": res.describe(), "read_ms": round((time.perf_counter() - t0) * 1e3, 1)})
+        finally:
+            self._adding.discard(name)
+
+    async def _read_in_helper(self, name: str, path, kw: dict):
+        """Fork a helper that reads ``path`` and streams it back; the filled (unregistered)
+        SharedVolume, or an ERROR Message naming the problem."""
+        parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        pid = os.fork()
+        if pid == 0:  # the helper: never returns
+            parent_sock.close()
+            worker.after_fork({child_sock.fileno()})
+            code = 0
+            try:
+                _reader_helper(child_sock, path, self.cfg.max_voxels, kw)
+            except BaseException:  # noqa: BLE001
+                code = 1
+            finally:
+                os._exit(code)
+        child_sock.close()
+        self.stats["reader_helpers"] += 1
+        reader, writer = await asyncio.open_unix_connection(sock=parent_sock, limit=1 << 20)
+        sv = None
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.cfg.ingest_timeout
+        try:
+            m = await asyncio.wait_for(read_message(reader), self.cfg.ingest_timeout)
+            if m is None:
+                return Message(MsgType.ERROR, {"code": "read_error", "message": f"the reader of {name!r} died"})
+            if m.type == MsgType.ERROR:
+                return Message(MsgType.ERROR, m.header)
+            h = m.header
+            sv = self.store.allocate(name, h["shape"], h["dtype"], h["spacing"], h["modality"], h["stats"])
+            n = sv.nbytes
+            if n != h["nbytes"]:
+                raise ProtocolError(f"reader announced {h['nbytes']} bytes for {n}")
+            view = sv.shm.buf
+            got = 0
+            while got < n:
+                chunk = await asyncio.wait_for(reader.read(min(1 << 22, n - got)), max(0.01, deadline - loop.time()))
+                if not chunk:
+                    raise ProtocolError(f"the reader of {name!r} stopped after {got} of {n} bytes")
+                view[got:got + len(chunk)] = chunk
+                got += len(chunk)
+            del view
+            done, sv = sv, None
+            return done
+        except asyncio.TimeoutError:
+            return Message(MsgType.ERROR, {"code": "timeout", "message": f"reading {name!r} took longer than {self.cfg.ingest_timeout:g} s"})
+        except (ProtocolError, KeyError, TypeError, ValueError, OSError) as e:
+            return Message(MsgType.ERROR, {"code": "read_error", "message": f"reading {name!r} failed: {e}"})
+        finally:
+            if sv is not None:
+                sv.close()
+            writer.close()
+            _kill(pid)  # it has said all it will; a helper still reading after a timeout goes too
+            await self._reap(pid)
+
+    def drop_volume(self, name) -> Message:
+        """DROP_VOLUME: forget an uploaded volume everywhere and unlink its block."""
+        sv = self.store.volumes.get(name) if isinstance(name, str) else None
+        if sv is None:
+            return Message(MsgType.ERROR, {"code": "unknown_volume", "field": "volume", "allowed": self.store.names(),
+                                           "message": f"unknown volume {name!r}; loaded: {', '.join(self.store.names())}"})
+        if sv.origin != "upload":
+            what = "a built-in volume" if sv.origin == "builtin" else "loaded at start-up (--volume)"
+            return Message(MsgType.ERROR, {"code": "forbidden", "field": "volume",
+                                           "message": f"volume {name!r} is {what}; only uploaded volumes can be deleted"})
+        self.store.remove(name)
+        self._volumes.pop(name, None)
+        failed = 0
+        for req in [r for r in self.queue if r.header.get("volume") == name]:
+            self.queue.remove(req)
+            failed += 1
+            if not req.future.done():
+                req.future.set_result(Message(MsgType.ERROR, {"code": "volume_deleted", "field": "volume",
+                                                              "message": f"volume {name!r} was deleted"}))
+        for w in list(self.workers.values()):
+            self._control(w, MsgType.DROP_VOLUME, {"name": name})
+        sv.close()  # unlink: the name is gone; workers' mappings keep the pages until they unmap
+        self.stats["uploads_dropped"] += 1
+        log.info("volume %s dropped (%d queued requests failed)", name, failed)
+        return Message(MsgType.VOLUME_DROPPED, {"name": name, "failed_queued": failed})
 
     # ---- status -----------------------------------------------------------------------
 
@@ -662,6 +872,31 @@ class RenderServer:
         self.store.close()
 
 
+def _reader_helper(sock: socket.socket, path, max_voxels: int, kw: dict) -> None:
+    """In the forked reader helper: read the volume, send its header, then its voxels."""
+    import numpy as np
+
+    from .readers import read_volume
+
+    sock.setblocking(True)
+    try:
+        vol = read_volume(path, max_voxels=max_voxels, **kw)
+        a = np.ascontiguousarray(vol.data)
+        header = {"shape": list(a.shape), "dtype": a.dtype.str, "spacing": list(vol.spacing), "modality": vol.modality,
+                  "stats": vol.stats, "nbytes": int(a.nbytes)}
+    except ValueError as e:  # VolumeError and Volume's own checks (NaN voxels ...)
+        send_message(sock, MsgType.ERROR, {"code": "bad_volume", "message": str(e)})
+        return
+    except MemoryError:
+        send_message(sock, MsgType.ERROR, {"code": "bad_volume", "message": "the volume does not fit in memory"})
+        return
+    except Exception as e:  # noqa: BLE001 - a reader bug must still answer
+        send_message(sock, MsgType.ERROR, {"code": "read_error", "message": f"{type(e).__name__}: {e}"})
+        return
+    send_message(sock, MsgType.VOLUME_ADDED, header)
+    sock.sendall(memoryview(a).cast("B"))
+
+
 def _kill(pid: int) -> None:
     try:
         os.kill(pid, signal.SIGKILL)
@@ -731,13 +966,15 @@ def add_server_options(ap, web: bool = False) -> None:
     ap.add_argument("--no-warmup", action="store_true", help="skip the per-worker JIT warm-up")
     ap.add_argument("--split", choices=("frames", "auto"), default=None,
                     help="frames: one whole frame per worker (default); auto: a lone request is cut into bricks across idle workers")
+    ap.add_argument("--data-root", default=None,
+                    help="where uploads are stored (default: PERMWEB_DATA_ROOT or ~/.cache/permweb/volumes)")
     ap.add_argument("--log-level", default="INFO")
 
 
 def settings_from_args(ns):
     from .config import Settings
 
-    keys = ("volumes", "workers", "socket", "render_tcp", "queue_length", "numba_threads", "host", "port", "split")
+    keys = ("volumes", "workers", "socket", "render_tcp", "queue_length", "numba_threads", "host", "port", "split", "data_root")
     over = {k: getattr(ns, k) for k in keys if getattr(ns, k, None) is not None}
     if getattr(ns, "no_warmup", False):
         over["warmup"] = False
@@ -746,12 +983,15 @@ def settings_from_args(ns):
 
 def run_from_args(ns) -> int:
     logging.basicConfig(level=ns.log_level.upper(), format="%(asctime)s %(name)s[%(process)d] %(levelname)s %(message)s")
+    srv = None
     try:
         settings = settings_from_args(ns)
         srv = RenderServer(ServerConfig.from_settings(settings))
         srv.load_volumes()
-    except (ValueError, KeyError, RuntimeError, OSError) as e:
+    except (ValueError, KeyError, RuntimeError, OSError) as e:  # a bad --volume: readers.VolumeError names it
         log.error("cannot start: %s", e)
+        if srv is not None:
+            srv.store.close()  # the volumes loaded before the bad one
         return 2
     try:
         asyncio.run(srv.serve_forever())

@@ -20,6 +20,7 @@ workers have closed the tracker pipe they inherited.
 
 from __future__ import annotations
 
+import itertools
 import os
 from dataclasses import dataclass
 from multiprocessing import shared_memory
@@ -42,6 +43,7 @@ class SharedVolume:
     modality: str
     stats: dict
     owner: bool = True
+    origin: str = "builtin"  # builtin (by name) | file (a --volume path) | upload (the data root)
 
     @property
     def array(self) -> np.ndarray:
@@ -81,6 +83,9 @@ class SharedVolume:
             "percentiles": {k: v for k, v in st.items() if k.startswith("p")},
             "nbytes": self.nbytes,
             "shm": self.shm.name,
+            "origin": self.origin,
+            "deletable": self.origin == "upload",
+            "recommended_presets": list(recommended),
             "presets": presets,
         }
 
@@ -141,19 +146,41 @@ def share(volume: Volume, index: int = 0) -> SharedVolume:
 
 
 class VolumeStore:
-    """The render server's volumes by name, each in shared memory once."""
+    """The render server's volumes by name, each in shared memory once.
+
+    Volumes are added at start-up (:meth:`add`) and, for uploads, at run time: the block is
+    :meth:`allocate`-d empty, filled, then :meth:`register`-ed (only then is the name
+    visible); :meth:`remove` takes a name out (the caller closes/unlinks the block)."""
 
     def __init__(self):
         self.volumes: dict[str, SharedVolume] = {}
+        self._index = itertools.count()  # block names are never reused, even after a removal
 
-    def add(self, volume: Volume, name: str | None = None) -> SharedVolume:
+    def add(self, volume: Volume, name: str | None = None, origin: str = "builtin") -> SharedVolume:
         name = name or volume.name
         if name in self.volumes:
             raise ValueError(f"volume {name!r} is loaded twice")
         volume.name = name
-        sv = share(volume, len(self.volumes))
+        sv = share(volume, next(self._index))
+        sv.origin = origin
         self.volumes[name] = sv
         return sv
+
+    def allocate(self, name: str, shape, dtype: str, spacing, modality: str, stats: dict, origin: str = "upload") -> SharedVolume:
+        """A new zero-filled block for a volume of that shape and dtype, not yet registered."""
+        dt = np.dtype(dtype)
+        nbytes = int(np.prod(shape)) * dt.itemsize
+        shm = shared_memory.SharedMemory(name=f"permweb-{os.getpid()}-{next(self._index)}", create=True, size=max(1, nbytes))
+        return SharedVolume(name, shm, tuple(int(x) for x in shape), dt.str, tuple(float(x) for x in spacing), modality,
+                            dict(stats), origin=origin)
+
+    def register(self, sv: SharedVolume) -> None:
+        if sv.name in self.volumes:
+            raise ValueError(f"volume {sv.name!r} is loaded twice")
+        self.volumes[sv.name] = sv
+
+    def remove(self, name: str) -> SharedVolume:
+        return self.volumes.pop(name)
 
     def __contains__(self, name: str) -> bool:
         return name in self.volumes

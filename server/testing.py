@@ -43,6 +43,10 @@ class RenderServerProcess:
     def status(self, memory: bool = False) -> dict:
         return self.call(MsgType.STATUS, {"memory": memory}, 10.0).header
 
+    @property
+    def data_root(self) -> Path:
+        return Path(self.env["PERMWEB_DATA_ROOT"])
+
     def render(self, volume: str, params: dict | None = None, fmt: str = "png", size: int | None = None,
                timeout: float = 300.0) -> Message:
         return self.call(MsgType.RENDER, {"volume": volume, "params": params or {}, "format": fmt, "size": size}, timeout)
@@ -95,6 +99,7 @@ def start_render_server(tmp: Path, volumes: list[str], workers: int = 2, queue_l
         cmd += ["--render-tcp", tcp]
     env = {k: v for k, v in os.environ.items() if not k.startswith("PERMWEB_")}
     env.update(extra_env or {})
+    env.setdefault("PERMWEB_DATA_ROOT", str(tmp / "data"))  # never the user's own data root
     with open(log_path, "wb") as logf:
         proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env)
     rs = RenderServerProcess(proc, sock, log_path, workers, env)
@@ -142,6 +147,7 @@ def start_web(tmp: Path, socket_path: str, port: int | None = None, extra_env: d
     log_path = Path(tmp) / f"web-{port}.log"
     env = {k: v for k, v in os.environ.items() if not k.startswith("PERMWEB_")}
     env.update(extra_env or {})
+    env.setdefault("PERMWEB_DATA_ROOT", str(Path(tmp) / "data"))  # the render server's default in start_render_server
     cmd = [sys.executable, "-m", "web.cli", "web", "--host", "127.0.0.1", "--port", str(port), "--socket", socket_path,
            "--log-level", "warning"]
     with open(log_path, "wb") as logf:

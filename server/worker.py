@@ -12,6 +12,13 @@ Life of a worker:
      warm-up arrays are read-only like the shared volumes.
   3. It sends READY {pid, warmup_ms, threads, job_types} and then serves JOB messages from
      its channel until EOF (the parent went away or is shutting down): then it exits.
+  4. Between jobs the channel may bring ADD_VOLUME {descriptor} - a volume uploaded after
+     this worker was forked: it maps the block read-only by name (``SharedVolume.attach``,
+     no resource tracker), warms the kernels up for its dtype if no loaded volume had it,
+     and answers VOLUME_ADDED - or DROP_VOLUME {name}: it forgets the volume and its derived
+     arrays, unmaps the block (the parent unlinks it) and answers VOLUME_DROPPED.  The
+     parent dispatches no job to a worker with such an answer outstanding, and the channel
+     is ordered, so a job never finds its volume missing.
 
 Job types (``JOBS``): the header's ``job`` names the handler.
   frame   render one whole frame and encode it (PNG/GIF/NPY) *in the worker*, so encoding
@@ -73,18 +80,26 @@ def _set_threads(n: int | None) -> int:
     return n
 
 
+def _params(volume, job: dict):
+    """The job's JSON params as RenderParams; a custom transfer function or a window is
+    built here, against this volume's value range (server.scene)."""
+    from .scene import params_from_json
+
+    try:
+        return params_from_json(job.get("params", {}), volume.stats)
+    except (TypeError, ValueError) as e:
+        raise JobError("bad_params", str(e)) from None
+
+
 @register_job("frame")
 def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
     from renderer.image import encode
-    from renderer.pipeline import RenderParams, render
+    from renderer.pipeline import render
 
     name = job.get("volume")
     if name not in volumes:
         raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
-    try:
-        params = RenderParams(**job.get("params", {}))
-    except (TypeError, ValueError) as e:
-        raise JobError("bad_params", str(e)) from None
+    params = _params(volumes[name], job)
     threads = _set_threads(job.get("threads"))
     t0 = time.perf_counter()
     res = render(volumes[name], params)
@@ -125,13 +140,12 @@ def brick_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
     (int32 [rows, cols]); the render server merges them (binary tree) and encodes.
     """
     from renderer import bricks
-    from renderer.pipeline import RenderParams
 
     name = job.get("volume")
     if name not in volumes:
         raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
+    params = _params(volumes[name], job)
     try:
-        params = RenderParams(**job.get("params", {}))
         n, i = int(job["parts"]), int(job["part"])
     except (TypeError, ValueError, KeyError) as e:
         raise JobError("bad_params", str(e)) from None
@@ -269,17 +283,76 @@ def run(chan: socket.socket, shared: dict, threads: int | None = None, warmup: b
             os._exit(code)
 
 
+# ---- volumes added / dropped at run time -------------------------------------------------
+
+
+def add_volume(shared: dict, volumes: dict, desc: dict, warmed: set | None, bricks: bool = False) -> dict:
+    """Map an uploaded volume's block (read-only, by name); the VOLUME_ADDED header."""
+    from .shm import SharedVolume
+
+    name = desc.get("name")
+    t0 = time.perf_counter()
+    try:
+        old = shared.get(name)
+        if old is not None and old.shm.name == desc.get("shm"):
+            return {"name": name, "already": True}
+        if old is not None:
+            drop_volume(shared, volumes, name)
+        sv = SharedVolume.attach(desc)
+        shared[name] = sv
+        volumes[name] = sv.volume()
+        warm = 0.0
+        if warmed is not None and sv.dtype not in warmed:
+            warm = warm_up({name: volumes[name]}, bricks)  # a dtype no loaded volume had: compile / load it now
+            warmed.add(sv.dtype)
+        return {"name": name, "ms": round((time.perf_counter() - t0) * 1e3, 3), "warmup_ms": round(warm, 1)}
+    except Exception as e:  # noqa: BLE001 - reported; the parent replaces this worker
+        volumes.pop(name, None)
+        shared.pop(name, None)
+        return {"name": name, "error": f"{type(e).__name__}: {e}"}
+
+
+def drop_volume(shared: dict, volumes: dict, name) -> dict:
+    """Forget a volume (and its derived arrays) and unmap its block; the VOLUME_DROPPED header."""
+    import gc
+
+    volumes.pop(name, None)
+    sv = shared.pop(name, None)
+    for k in [k for k in _PLANS if k[0] == name]:
+        del _PLANS[k]
+    unmapped = False
+    if sv is not None:
+        gc.collect()  # views of the block held by derived-array caches
+        try:
+            if sv.owner:
+                sv.shm.close()  # inherited from the parent at fork: unmap only, the parent unlinks
+            else:
+                sv.close()
+            unmapped = True
+        except BufferError:
+            pass  # a view is still alive: the pages go when this worker exits
+    return {"name": name, "known": sv is not None, "unmapped": unmapped}
+
+
 def _serve(chan: socket.socket, shared: dict, threads: int | None, warmup: bool, bricks: bool = False) -> int:
     chan.setblocking(True)
+    shared = dict(shared)  # this worker's own map: name -> SharedVolume (inherited or attached)
     volumes = {name: sv.volume() for name, sv in shared.items()}
     n = _set_threads(threads)
     warm_ms = warm_up(volumes, bricks) if warmup else 0.0
+    warmed = {v.data.dtype.str for v in volumes.values()} if warmup else None
     send_message(chan, MsgType.READY, {"pid": os.getpid(), "warmup_ms": round(warm_ms, 1), "threads": n,
                                        "job_types": sorted(JOBS)})
     while True:
         msg = recv_message(chan)
         if msg is None:
             return 0
+        if msg.type == MsgType.ADD_VOLUME:
+            send_message(chan, MsgType.VOLUME_ADDED, add_volume(shared, volumes, msg.header, warmed, bricks))
+            continue
+        if msg.type == MsgType.DROP_VOLUME:
+            send_message(chan, MsgType.VOLUME_DROPPED, drop_volume(shared, volumes, msg.header.get("name")))
+            continue
         if msg.type != MsgType.JOB:
             send_message(chan, MsgType.FAIL, {"code": "protocol", "message": f"worker expects JOB, got {msg.type.name}"})
             continue

@@ -39,6 +39,7 @@ def params_from_args(ns: argparse.Namespace) -> RenderParams:
 
 
 def cmd_render(ns: argparse.Namespace) -> int:
+    from server.scene import tf_from_json
     from server.volumes import load_volume
 
     out = Path(ns.output)
@@ -46,16 +47,26 @@ def cmd_render(ns: argparse.Namespace) -> int:
     if fmt not in FORMATS:
         print(f"permweb render: output must end in one of {', '.join('.' + f for f in FORMATS)}, got {out.name!r}", file=sys.stderr)
         return 2
+    window = (ns.window_center, ns.window_width)
+    if (window[0] is None) != (window[1] is None):
+        print("permweb render: window/level needs both --window-center and --window-width", file=sys.stderr)
+        return 2
     try:
         volume = load_volume(ns.volume)
         params = params_from_args(ns)
+        if window[0] is not None:  # the same grey window ramp as the API's window_center/window_width
+            params = params.with_(tf=tf_from_json({"window": list(window)}, volume.stats))
         t0 = time.perf_counter()
         res = render(volume, params)
         data = encode(res.image, fmt, ns.size, grey=res.grey)
-    except (ValueError, KeyError) as e:
+    except (ValueError, KeyError, OSError) as e:  # readers.VolumeError is a ValueError
         print(f"permweb render: {e}", file=sys.stderr)
         return 2
-    out.write_bytes(data)
+    try:
+        out.write_bytes(data)
+    except OSError as e:
+        print(f"permweb render: cannot write {out}: {e.strerror or e}", file=sys.stderr)
+        return 2
     ms = (time.perf_counter() - t0) * 1e3
     print(f"{out}: {res.image.shape[1]}x{res.image.shape[0]} {fmt}, {len(data)} bytes, {ms:.1f} ms; {res.stages_header()}")
     return 0
@@ -65,8 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="permweb", description="Permutation-warping volume renderer")
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("render", help="render one image to .png, .gif or .npy")
-    r.add_argument("--volume", default="mri_head", help="built-in name or file path (default: mri_head)")
+    r.add_argument("--volume", default="mri_head", help="built-in name, volume file or DICOM series folder (default: mri_head)")
     add_render_options(r)
+    r.add_argument("--window-center", type=float, default=None, help="window/level centre in data units (with --window-width; replaces --tf)")
+    r.add_argument("--window-width", type=float, default=None, help="window/level width in data units, > 0")
     r.add_argument("--size", type=int, default=None, help="longer side of the png/gif in pixels (default: native)")
     r.add_argument("-o", "--output", required=True)
     r.set_defaults(func=cmd_render)
@@ -86,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_web_options(w)
     w.add_argument("--socket", default=None, help="render server Unix socket path")
     w.add_argument("--render-tcp", default=None, metavar="127.0.0.1:PORT", help="render server TCP loopback address")
+    w.add_argument("--data-root", default=None, help="where uploads are stored (default: PERMWEB_DATA_ROOT or ~/.cache/permweb/volumes)")
     w.add_argument("--log-level", default="INFO")
     w.set_defaults(func=cmd_web)
 

@@ -8,7 +8,7 @@ below closes the socket, and the render server sees EOF and drops the queued job
 Errors become exceptions the routes map to HTTP:
   RenderServerUnavailable  cannot connect / connection lost / garbled reply -> 503
   RenderServerBusy         BUSY (queue full)                               -> 503 + Retry-After
-  RenderFailed             ERROR {code, message, field?, allowed?}         -> 404 / 422 / 5xx
+  RenderFailed             ERROR {code, message, field?, allowed?}         -> 403 / 404 / 409 / 422 / 5xx
 """
 
 from __future__ import annotations
@@ -78,6 +78,23 @@ class RenderClient:
         if m.type != MsgType.STATUS_REPLY:
             raise RenderServerUnavailable(f"unexpected reply {m.type.name} to STATUS")
         return m.header
+
+    async def add_volume(self, name: str) -> dict:
+        """ADD_VOLUME: the render server reads stored upload ``name`` into shared memory."""
+        m = await self.call(MsgType.ADD_VOLUME, {"name": name})
+        if m.type == MsgType.VOLUME_ADDED:
+            return m.header
+        if m.type == MsgType.ERROR:
+            raise RenderFailed(m.header)
+        raise RenderServerUnavailable(f"unexpected reply {m.type.name} to ADD_VOLUME")
+
+    async def drop_volume(self, name: str) -> dict:
+        m = await self.call(MsgType.DROP_VOLUME, {"name": name}, timeout=30.0)
+        if m.type == MsgType.VOLUME_DROPPED:
+            return m.header
+        if m.type == MsgType.ERROR:
+            raise RenderFailed(m.header)
+        raise RenderServerUnavailable(f"unexpected reply {m.type.name} to DROP_VOLUME")
 
     async def volumes(self) -> list[dict]:
         m = await self.call(MsgType.VOLUMES, {}, timeout=10.0)

@@ -3,7 +3,10 @@
 422  a parameter is out of range, not one of its choices, or unknown: ``detail`` is
      FastAPI's list of errors, each extended with ``field`` (the parameter's name) and
      ``allowed`` (its choices, or {min, max, min_exclusive}); ``message`` sums them up.
-404  unknown volume (``allowed`` lists the loaded ones).
+404  unknown volume (``allowed`` lists the loaded ones), or one deleted while the request waited.
+403  deleting a built-in or start-up volume.
+409  uploading under a name that is taken.
+413  an upload over PERMWEB_MAX_UPLOAD_BYTES.
 503  render server unreachable or busy (busy adds Retry-After).
 504  the render took longer than the render server's limit.
 500  the renderer failed on a valid request (the render server keeps serving).
@@ -69,6 +72,16 @@ def render_failed_response(exc: RenderFailed, where: str = "query", retry_after:
     code = exc.code
     if code == "unknown_volume":
         return JSONResponse(status_code=404, content={"detail": h.get("message"), "field": "volume", "allowed": h.get("allowed", [])})
+    if code in ("volume_deleted", "not_found"):
+        return JSONResponse(status_code=404, content={"detail": h.get("message"), "field": h.get("field", "volume")})
+    if code == "forbidden":
+        return JSONResponse(status_code=403, content={"detail": h.get("message"), "field": "volume"})
+    if code == "already_exists":
+        return JSONResponse(status_code=409, content={"detail": h.get("message"), "field": h.get("field", "name")})
+    if code in ("bad_volume", "bad_name"):
+        return unprocessable([field_error(h.get("field", "file"), h.get("message", "invalid"), where=where)])
+    if code == "no_data_root":
+        return unavailable(h.get("message", code), retry_after)
     if code == "bad_params":
         return unprocessable([field_error(h.get("field"), h.get("message", "invalid"), where=where)])
     if code == "timeout":

@@ -3,6 +3,7 @@
   server/config.py     Settings (pydantic-settings, PERMWEB_ prefix), shared with the render server
   web/api/deps.py      SettingsDep, ClientDep (from app.state)
   web/api/main.py      the /api/v1 router; resources in web/api/routes/{render,volumes}.py
+  web/upload.py        multipart uploads streamed into the data root (server/storage.py)
   web/api/routes/health.py   /health (liveness), /health/render (render-server readiness)
   web/pages.py         GET / (the form); web/templates, web/static
   web/errors.py        422 / 404 / 503 / 504 / 500 as JSON with messages, never tracebacks
@@ -23,6 +24,7 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from server.config import Settings, get_settings
+from server.storage import Storage
 from web import errors, pages
 from web.api.main import api_router
 from web.api.routes import health
@@ -38,6 +40,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         client: RenderClient = app.state.client
+        app.state.storage.clean_staging()  # uploads cut off by a crash of an earlier web tier
         try:  # not fatal: the render server may start later (docker-compose, permweb serve)
             st = await client.status()
             log.info("render server %s: %d of %d workers ready", client.address, st.get("ready", 0), st.get("configured_workers", 0))
@@ -55,6 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.client = RenderClient(settings.render_address, timeout=settings.client_timeout)
+    app.state.storage = Storage(settings.data_root, max_bytes=settings.max_upload_bytes)
     errors.install(app)
     app.include_router(api_router, prefix=API_PREFIX)
     app.include_router(health.router)

@@ -7,10 +7,17 @@ bool; angles are any finite float.  A field the renderer adds later (``octree_th
 when renderer/octree.py lands) appears in the API, the form and the CLI without an edit
 here, provided it is a bool, a number or a registered choice.
 
-Service-level fields added here: ``volume`` (a loaded volume's name), ``size`` (longer side
-of the image in pixels, 16..2048; default: the native render size) and ``format``
-(png | gif).  Unknown field names are rejected (``extra="forbid"``): a typo such as
-``rotx=30`` is a 422, not a silently ignored parameter.
+Service-level fields added here: ``volume`` (a loaded volume's name), ``window_center`` and
+``window_width`` (window/level: both or neither; they replace ``tf`` by the grey ramp
+``window_ramp(center, width, 0.25)`` over the volume's range, see server/scene.py),
+``size`` (longer side of the image in pixels, 16..2048; default: the native render size)
+and ``format`` (png | gif).  Unknown field names are rejected (``extra="forbid"``): a typo
+such as ``rotx=30`` is a 422, not a silently ignored parameter.
+
+Two models share the fields: :data:`RenderRequest` (GET, query parameters: ``tf`` is a
+preset name) and :data:`RenderBody` (POST, JSON: ``tf`` may also be a custom transfer
+function, a list of ``[value, r, g, b, a]`` control points, validated by
+renderer.transfer.custom - a 422 names the offending row).
 """
 
 from __future__ import annotations
@@ -19,10 +26,11 @@ import dataclasses
 import typing
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
 from renderer.image import MAX_SIZE
 from renderer.pipeline import PARAM_CHOICES, PARAM_RANGES, RenderParams
+from renderer.transfer import PRESETS, custom
 
 #: Formats the web API serves (the CLI and the render server also write .npy).
 API_FORMATS = ("png", "gif")
@@ -37,7 +45,14 @@ LABELS = {
     "ka": "ambient ka", "kd": "diffuse kd", "ks": "specular ks", "shininess": "shininess",
     "ert": "early ray termination opacity", "sampling": "samples per voxel",
     "octree_threshold": "octree threshold", "volume": "volume", "size": "image size (px)", "format": "format",
+    "window_center": "window center (data units)", "window_width": "window width (data units)",
 }
+#: Placeholders of number inputs whose default is "not set".
+PLACEHOLDERS = {"size": "native", "window_center": "off", "window_width": "off"}
+WINDOW_FIELDS = ("window_center", "window_width")
+
+GET_TF_MESSAGE = ("custom transfer functions ([[value, r, g, b, a], ...] control points) are accepted only in the JSON "
+                  "body of POST /api/v1/render; GET takes a preset name: " + ", ".join(PRESETS))
 #: Fields the form tucks into an "advanced" section (everything else is shown).
 ADVANCED = frozenset({"gradient", "ka", "kd", "ks", "shininess", "ert", "sampling"})
 
@@ -76,7 +91,7 @@ def _field_spec(f: dataclasses.Field):
     return None  # e.g. a TransferFunction object: not expressible as a query parameter
 
 
-def _fields() -> dict:
+def _fields(body: bool = False) -> dict:
     out: dict = {
         "volume": (str, Field(DEFAULT_VOLUME, min_length=1, max_length=256,
                               description="name of a loaded volume (GET /api/v1/volumes)")),
@@ -85,6 +100,15 @@ def _fields() -> dict:
         spec = _field_spec(f)
         if spec is not None:
             out[f.name] = spec
+    if body:
+        ann, info = out["tf"]
+        out["tf"] = (typing.Union[ann, list[list[float]]],
+                     Field(info.default, description="a preset name (" + ", ".join(PRESETS) + ") or custom control points "
+                           "[[value, r, g, b, a], ...]: value in data units, strictly increasing; r, g, b, a in [0, 1]"))
+    out["window_center"] = (typing.Optional[float], Field(None, allow_inf_nan=False,
+                                                          description="window/level centre in data units (with window_width)"))
+    out["window_width"] = (typing.Optional[float], Field(None, gt=0, allow_inf_nan=False,
+                                                         description="window/level width in data units, > 0 (with window_center)"))
     out["size"] = (typing.Optional[int], Field(None, ge=MIN_SIZE, le=MAX_SIZE,
                                                description=f"longer image side in pixels [{MIN_SIZE}, {MAX_SIZE}]; default native"))
     out["format"] = (Literal[API_FORMATS], Field("png", description="png or gif"))
@@ -103,15 +127,59 @@ class _Base(BaseModel):
         return data
 
     def render_params(self) -> dict:
-        """The RenderParams keyword arguments (JSON-safe) for the render server."""
-        return {n: getattr(self, n) for n in render_param_names()}
+        """The RenderParams keyword arguments (JSON-safe) for the render server; the window,
+        if given, travels as tf = {"window": [center, width]} (server/scene.py)."""
+        out = {n: getattr(self, n) for n in render_param_names()}
+        if self.window_center is not None and self.window_width is not None:
+            out["tf"] = {"window": [self.window_center, self.window_width]}
+        return out
 
     def to_render_params(self) -> RenderParams:
-        return RenderParams(**self.render_params())
+        from server.scene import params_from_json
+
+        return params_from_json(self.render_params())
+
+    def cross_field_errors(self, where: str) -> list[tuple[str, str]]:
+        """(field, message) for rules across fields: a window needs both numbers and no tf."""
+        errs = []
+        given = [f for f in WINDOW_FIELDS if getattr(self, f) is not None]
+        if len(given) == 1:
+            missing = next(f for f in WINDOW_FIELDS if f not in given)
+            errs.append((missing, f"window/level needs both window_center and window_width; {given[0]} was given alone"))
+        elif given and "tf" in self.model_fields_set:
+            errs.append(("tf", "give either tf or window_center/window_width, not both (the window is a transfer function)"))
+        return errs
 
 
-RenderRequest: type[_Base] = create_model("RenderRequest", __base__=_Base, __doc__="A render: RenderParams fields + volume, size, format.",
+class _QueryBase(_Base):
+    @field_validator("tf", mode="before", check_fields=False)
+    @classmethod
+    def _tf_preset_only(cls, v):
+        if isinstance(v, (list, dict)) or (isinstance(v, str) and v.lstrip().startswith(("[", "{"))):
+            raise ValueError(GET_TF_MESSAGE)
+        return v
+
+
+class _BodyBase(_Base):
+    @field_validator("tf", mode="wrap", check_fields=False)
+    @classmethod
+    def _tf_preset_or_points(cls, v, handler):
+        if isinstance(v, str):
+            if v not in PRESETS:
+                raise ValueError(f"tf must be one of {', '.join(PRESETS)} or a list of [value, r, g, b, a] control points, got {v!r}")
+            return v
+        if isinstance(v, list):
+            tf = custom(v)  # ValueError "control point i: ..." names the row
+            return [list(row) for row in tf.points]
+        raise ValueError("tf must be a preset name or a list of [value, r, g, b, a] control points")
+
+
+RenderRequest: type[_Base] = create_model("RenderRequest", __base__=_QueryBase,
+                                          __doc__="A render (query parameters): RenderParams fields + volume, window, size, format.",
                                           **_fields())
+RenderBody: type[_Base] = create_model("RenderBody", __base__=_BodyBase,
+                                       __doc__="A render (JSON body): as RenderRequest, and tf may be custom control points.",
+                                       **_fields(body=True))
 
 
 def allowed_values(name: str):
@@ -141,8 +209,19 @@ class VolumeInfo(BaseModel):
     value_range: list[float]
     percentiles: dict[str, float]
     nbytes: int
+    shm: str | None = Field(None, description="the render server's shared-memory block (/dev/shm/NAME)")
+    origin: str = Field("builtin", description="builtin | file (loaded at start-up) | upload (the data root)")
+    deletable: bool = Field(False, description="only uploads can be deleted")
+    recommended_presets: list[str] = Field(default_factory=list,
+                                           description="the presets that apply to this modality (renderer.transfer.presets_for), most specific first")
     presets: list[dict] = Field(description="transfer-function presets placed for this volume")
 
 
 class VolumeList(BaseModel):
     volumes: list[VolumeInfo]
+
+
+class UploadResult(BaseModel):
+    volume: VolumeInfo
+    read_ms: float | None = Field(None, description="the render server's time to read it into shared memory")
+    stored: dict = Field(description="kind (file | header | series), files, bytes")

@@ -21,7 +21,7 @@ from fastapi.responses import HTMLResponse
 
 from web.api.deps import ClientDep, SettingsDep
 from web.client import RenderServerUnavailable
-from web.models import ADVANCED, LABELS, RenderRequest
+from web.models import ADVANCED, LABELS, PLACEHOLDERS, RenderRequest
 
 router = APIRouter(include_in_schema=False)
 
@@ -71,7 +71,7 @@ def control(name: str, info, value, volumes: list[str] | None = None) -> str:
     b = _bounds(info)
     rng = "".join(f' {k}="{_attr(b[k])}"' for k in ("min", "max") if k in b)
     step = "1" if ann in (int, typing.Optional[int]) else "any"
-    placeholder = ' placeholder="native"' if default is None else ""
+    placeholder = f' placeholder="{_attr(PLACEHOLDERS.get(name, "native"))}"' if default is None else ""
     val = "" if value is None else _attr(value)
     hint = ""
     if "min" in b and "max" in b:

@@ -33,7 +33,7 @@ def render_server_command(s: Settings) -> list[str]:
         cmd += ["--render-tcp", s.render_tcp]
     if not s.warmup:
         cmd.append("--no-warmup")
-    cmd += ["--split", s.split]
+    cmd += ["--split", s.split, "--data-root", s.data_root]
     return cmd
 
 

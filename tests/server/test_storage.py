@@ -128,3 +128,114 @@ def test_root_created_and_resolved(tmp_path):
     assert s.root == (tmp_path / "deep" / "root").resolve() and s.root.is_dir()
     with pytest.raises(ValueError, match="max_bytes"):
         Storage(tmp_path, max_bytes=0)
+
+
+# ---- streamed uploads (Staging) and what the render server may read (source) -------------
+
+
+def test_staging_streams_into_the_root_and_commits_atomically(store):
+    with store.stage() as sg:
+        assert sg.dir.parent == store.root and sg.dir.name.startswith(".upload-")
+        w = sg.open("ball.npy")
+        data = npy_bytes(np.zeros((4, 4, 4), np.uint8))
+        for i in range(0, len(data), 7):
+            w.write(data[i:i + 7])
+        w.close()
+        final = sg.commit("ball", {"kind": "file", "main": "ball.npy"})
+    assert final == store.root / "ball" and sorted(p.name for p in final.iterdir()) == [".permweb.json", "ball.npy"]
+    assert store.names() == ["ball"] and not any(p.name.startswith(".upload-") for p in store.root.iterdir())
+    path, kw = store.source("ball")
+    assert path == final / "ball.npy" and kw == {}
+
+
+def test_staging_budget_is_shared_by_all_files_and_a_rejected_upload_leaves_nothing(store):
+    with pytest.raises(TooLarge, match="4,096 bytes"):
+        with store.stage() as sg:
+            for i in range(3):
+                sg.open(f"s{i}.dcm").write(b"x" * 1500)
+    assert list(store.root.iterdir()) == []
+
+
+def test_staging_refuses_bad_file_names_and_taken_names(store, tmp_path):
+    with store.stage() as sg:
+        for bad in ("../x", "/abs", ".permweb.json", ".hidden", "a/b"):
+            with pytest.raises(StorageError, match="invalid file name"):
+                sg.open(bad)
+        sg.open("a.npy").write(b"1")
+        with pytest.raises(StorageError, match="twice"):
+            sg.open("a.npy")
+        (store.root / "taken").mkdir()
+        with pytest.raises(AlreadyExists):
+            sg.commit("taken", {"kind": "file", "main": "a.npy"})
+        outside = tmp_path / "outside"
+        outside.mkdir()
+        os.symlink(outside, store.root / "link")
+        with pytest.raises(AlreadyExists):  # rename never follows the link
+            sg.commit("link", {"kind": "file", "main": "a.npy"})
+        for bad in ("../x", "/abs"):
+            with pytest.raises(StorageError):
+                sg.commit(bad, {})
+    assert list(outside.iterdir()) == []
+    assert sorted(p.name for p in store.root.iterdir()) == ["link", "taken"]
+
+
+def test_source_refuses_symlinks_anywhere(store, tmp_path):
+    outside = tmp_path / "outside.npy"
+    outside.write_bytes(npy_bytes(np.zeros((2, 2, 2), np.uint8)))
+    os.symlink(outside, store.root / "flat")  # the entry itself
+    with pytest.raises(StorageError, match="symbolic link"):
+        store.source("flat")
+    d = store.root / "sneaky"  # a link inside a volume directory
+    d.mkdir()
+    os.symlink(outside, d / "v.npy")
+    (d / ".permweb.json").write_text('{"kind": "file", "main": "v.npy"}')
+    with pytest.raises(StorageError, match="v.npy is a symbolic link"):
+        store.source("sneaky")
+    s = store.root / "series"  # a DICOM series directory with one slice linked from outside
+    s.mkdir()
+    (s / "a.dcm").write_bytes(b"x")
+    os.symlink(outside, s / "b.dcm")
+    with pytest.raises(StorageError, match="symbolic link"):
+        store.source("series")
+    for bad in ("../outside.npy", "/etc/passwd", ".."):
+        with pytest.raises(StorageError):
+            store.source(bad)
+    with pytest.raises(NotFound):
+        store.source("nothing")
+    assert "flat" not in store.names()  # a link out of the root is not even listed
+
+
+def test_source_reads_meta_options_and_checks_the_main_file(store):
+    d = store.root / "raw1"
+    d.mkdir()
+    (d / "v.raw").write_bytes(b"\0" * 8)
+    (d / ".permweb.json").write_text('{"kind": "file", "main": "v.raw", "raw_shape": [2, 2, 2], "raw_dtype": "uint8", '
+                                     '"raw_spacing": [1, 1, 1], "modality": "CT", "other": 1}')
+    path, kw = store.source("raw1")
+    assert path == d / "v.raw" and kw == {"raw_shape": [2, 2, 2], "raw_dtype": "uint8", "raw_spacing": [1, 1, 1], "modality": "CT"}
+    (d / ".permweb.json").write_text('{"kind": "file", "main": "../../etc/passwd"}')
+    with pytest.raises(StorageError, match="invalid main file"):
+        store.source("raw1")
+    (d / ".permweb.json").write_text('{"kind": "file", "main": "missing.raw"}')
+    with pytest.raises(StorageError, match="missing"):
+        store.source("raw1")
+    (d / ".permweb.json").write_text('{"kind": "series"}')
+    assert store.source("raw1") == (d, {})
+
+
+def test_clean_staging_removes_only_old_leftovers(store):
+    old, new = store.stage(), store.stage()
+    os.utime(old.dir, (0, 0))
+    assert store.clean_staging(3600) == 1
+    assert not old.dir.exists() and new.dir.exists()
+
+
+def test_check_read_options():
+    from server.storage import check_read_options
+
+    assert check_read_options({"raw_shape": [1, 2, 3], "raw_spacing": [1, 2.5, 3], "raw_dtype": "<u2"}) == {
+        "raw_shape": [1, 2, 3], "raw_spacing": [1.0, 2.5, 3.0], "raw_dtype": "<u2"}
+    for bad in ({"raw_shape": [1, 2]}, {"raw_shape": [0, 1, 1]}, {"raw_spacing": [1, 1, -1]}, {"raw_dtype": "a b"},
+                {"modality": "x" * 40}, {"path": "/etc"}):
+        with pytest.raises(StorageError):
+            check_read_options(bad)

@@ -37,7 +37,9 @@ def test_compose_commands_are_permweb_subcommands():
     assert hc[1:3] == ["permweb", "status"] and parser.parse_args(hc[2:]).socket == ns_rs.socket
     assert ns_web.host == "127.0.0.1" and ns_web.port == 8000
     mounts = {v.split(":")[1] for svc in s.values() for v in svc["volumes"]}
-    assert mounts == {"/run/permweb"}
+    assert mounts == {"/run/permweb", "/var/lib/permweb"}  # the socket, and the uploads both services see
+    for svc in s.values():
+        assert svc["environment"]["PERMWEB_DATA_ROOT"].startswith("/var/lib/permweb/")
 
 
 def test_make_run_is_permweb_serve():

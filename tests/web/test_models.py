@@ -13,16 +13,20 @@ from pydantic import ValidationError
 from renderer.pipeline import PARAM_CHOICES, PARAM_RANGES, RenderParams
 from server.config import Settings
 from web.cli import build_parser
-from web.models import API_FORMATS, RenderRequest, allowed_values
+from web.models import API_FORMATS, RenderBody, RenderRequest, allowed_values
+
+#: fields of the service, after the renderer's own
+SERVICE_FIELDS = ["window_center", "window_width", "size", "format"]
 from web.pages import render_form
 
 
 def test_request_model_is_renderparams_plus_service_fields():
     names = list(RenderRequest.model_fields)
-    assert names == ["volume", *[f.name for f in dataclasses.fields(RenderParams)], "size", "format"]
+    assert names == ["volume", *[f.name for f in dataclasses.fields(RenderParams)], *SERVICE_FIELDS]
+    assert list(RenderBody.model_fields) == names  # POST: the same names (tf may also be control points)
     for f in dataclasses.fields(RenderParams):
         assert RenderRequest.model_fields[f.name].default == f.default, f.name
-    assert RenderRequest().to_render_params() == RenderParams()
+    assert RenderRequest().to_render_params() == RenderParams() == RenderBody().to_render_params()
 
 
 def test_choices_and_ranges_come_from_the_registries():

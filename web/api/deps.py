@@ -1,5 +1,5 @@
 """Dependencies shared by the routes (as in the FastAPI full-stack template's api/deps.py):
-the settings and the render-server client live on ``app.state``, set by the lifespan."""
+the settings, the render-server client and the upload storage live on ``app.state``, set by the lifespan."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 
 from server.config import Settings
+from server.storage import Storage
 from web.client import RenderClient
 
 
@@ -19,5 +20,10 @@ def get_client(request: Request) -> RenderClient:
     return request.app.state.client
 
 
+def get_storage(request: Request) -> Storage:
+    return request.app.state.storage
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+StorageDep = Annotated[Storage, Depends(get_storage)]
 ClientDep = Annotated[RenderClient, Depends(get_client)]

@@ -1,7 +1,10 @@
 """GET and POST /api/v1/render -> image/png or image/gif.
 
 Both take the same fields (:class:`web.models.RenderRequest`): GET as query parameters,
-POST as a JSON object.  The answer carries
+POST as a JSON object (:class:`web.models.RenderBody`, where ``tf`` may also be custom
+control points ``[[value, r, g, b, a], ...]``; GET refuses those with a 422 saying so).
+``window_center`` + ``window_width`` (both, or neither) render the grey window ramp
+instead of ``tf``.  The answer carries
   X-Render-Ms    the renderer's own time for the frame (sum of its stages)
   X-Stages       which stages ran / were cached / were skipped ("gradient=skipped, ...")
   X-Workers      how many render workers took part (1 for a whole frame, more for bricks)
@@ -24,7 +27,7 @@ from fastapi import APIRouter, Query, Request, Response
 from renderer.image import media_type
 from web.api.deps import ClientDep, SettingsDep
 from web.errors import field_error, unprocessable
-from web.models import RenderRequest
+from web.models import RenderBody, RenderRequest
 
 router = APIRouter(tags=["render"])
 
@@ -43,10 +46,13 @@ async def _until_disconnected(request: Request) -> None:
             return
 
 
-async def render_response(request: Request, q: RenderRequest, client, settings, where: str) -> Response:
+async def render_response(request: Request, q: RenderRequest | RenderBody, client, settings, where: str) -> Response:
     if q.size is not None and q.size > settings.max_size:
         return unprocessable([field_error("size", f"Input should be less than or equal to {settings.max_size}",
                                           "less_than_equal", where, q.size)])
+    cross = q.cross_field_errors(where)
+    if cross:
+        return unprocessable([field_error(f, msg, where=where) for f, msg in cross])
     header = {"volume": q.volume, "params": q.render_params(), "format": q.format, "size": q.size}
     call = asyncio.ensure_future(client.render(header))
     gone = asyncio.ensure_future(_until_disconnected(request))
@@ -83,5 +89,5 @@ async def render_get(request: Request, q: Annotated[RenderRequest, Query()], cli
 
 
 @router.post("/render", responses=IMAGE_RESPONSES, response_class=Response, summary="Render (JSON body)")
-async def render_post(request: Request, q: RenderRequest, client: ClientDep, settings: SettingsDep):
+async def render_post(request: Request, q: RenderBody, client: ClientDep, settings: SettingsDep):
     return await render_response(request, q, client, settings, "body")
