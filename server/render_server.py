@@ -53,6 +53,24 @@ rendered from it finish (their pages stay until unmapped).  Only uploads can be 
 built-ins and ``--volume`` files are refused (``forbidden``).  Stored uploads are loaded
 again at start-up (a broken one is logged and skipped).
 
+quality=auto.  A RENDER may carry ``quality: {budget_ms}``: the render server picks, with
+renderer.quality.choose, the most accurate calibrated setting predicted to fit the budget
+and renders with it (overriding filter, classification, sampling, ert, octree_threshold).
+Calibrations are cached *in the parent*, per (volume, scene) - the scene being every
+parameter but the view and those knobs (server.scene.scene_key) - LRU, dropped with their
+volume.  Why the parent: a per-worker cache would calibrate every scene once per worker
+(W x 2 angles x 10 candidates x frames renders, seconds each time, and a worker forked later
+would start over), and two workers' tables would differ by timing noise, so the same
+request could get a different setting depending on the worker it lands on.  With the table
+in the parent, the first auto request for a scene is sent to one worker as a frame job that
+also calibrates (``calibrate`` in the job; the reply carries the table); requests for the
+same scene that arrive meanwhile wait in the queue (others pass them), later ones are
+chosen in the parent (microseconds) and dispatched as ordinary frames (or bricks).  The
+table is timed on whatever worker ran it, with the numba threads the dispatch gave it;
+frames later rendered with fewer threads (a loaded server) take longer than predicted,
+which X-Render-Ms shows.  QUALITY {volume, params} returns (calibrating if needed) the
+table.  Calibrating jobs run under ``calibration_timeout``, not ``render_timeout``.
+
 Failures: a job that raises in a worker is answered with ERROR and the worker carries on;
 a worker that dies (its channel reaches EOF) is reaped and replaced, and the request it
 was rendering is retried once on another worker (then ERROR worker_crashed) - a second
@@ -80,7 +98,7 @@ from renderer.pipeline import RenderParams  # imported before forking: numba's m
 from . import memstat, worker
 from .protocol import Address, Message, MsgType, ProtocolError, frames, read_message, send_message, write_message
 from .readers import DEFAULT_MAX_VOXELS
-from .scene import params_from_json
+from .scene import calibration_from_json, choice_json, override, params_from_json, scene_key
 from .shm import VolumeStore
 
 log = logging.getLogger("permweb.render_server")
@@ -104,13 +122,28 @@ class ServerConfig:
     data_root: str | None = None  # stored uploads (None: no uploads)
     max_voxels: int = DEFAULT_MAX_VOXELS
     ingest_timeout: float = 300.0
+    calibration_frames: int = 3
+    calibration_angles: int = 2
+    calibration_timeout: float = 900.0
+    calibrations_kept: int = 64
 
     @classmethod
     def from_settings(cls, s) -> "ServerConfig":
         return cls(volumes=list(s.volumes), workers=s.workers, socket=s.socket, tcp=s.render_tcp,
                    queue_length=s.queue_length, render_timeout=s.render_timeout, max_size=s.max_size,
                    numba_threads=s.numba_threads, warmup=s.warmup, split=s.split, data_root=s.data_root,
-                   max_voxels=s.max_voxels, ingest_timeout=s.ingest_timeout)
+                   max_voxels=s.max_voxels, ingest_timeout=s.ingest_timeout, calibration_frames=s.calibration_frames,
+                   calibration_angles=s.calibration_angles, calibration_timeout=s.calibration_timeout)
+
+
+def calibration_angles(n: int) -> list[list[float]]:
+    """The first ``n`` of renderer.quality.calibrate's own view angles."""
+    import inspect
+
+    from renderer import quality
+
+    angles = inspect.signature(quality.calibrate).parameters["angles"].default
+    return [list(a) for a in angles[: max(1, n)]]
 
 
 def split_count(idle: int, waiting: int, can_brick: bool) -> int:
@@ -133,6 +166,13 @@ class Request:
     gone: bool = False
     parts: int = 1
     results: list = field(default_factory=list)
+    kind: str = "render"  # render | quality (the calibration table only)
+    qkey: str | None = None  # quality=auto / QUALITY: the calibration's scene key
+    budget_ms: float | None = None
+    calibrating: bool = False  # this request's job calibrates qkey
+    choice: dict | None = None  # the setting the parent chose from a cached table
+    scene_params: dict | None = None  # the params as asked (before a chosen setting overrides the knobs)
+    block: str | None = None  # the volume's shm block when its calibration was dispatched
 
     def client_gone(self) -> bool:
         return self.gone or (self.reader is not None and self.reader.at_eof())
@@ -189,6 +229,8 @@ class RenderServer:
         self._stopped: asyncio.Event | None = None
         self.addresses: list[Address] = []
         self._adding: set[str] = set()
+        self._calibrations: collections.OrderedDict[str, dict] = collections.OrderedDict()
+        self._calibrating: set[str] = set()
         self.storage = None
         if cfg.data_root:
             from .storage import Storage
@@ -345,6 +387,8 @@ class RenderServer:
         if m.type == MsgType.DONE:
             self.avg_frame_s = 0.8 * self.avg_frame_s + 0.2 * dt
             w.threads = m.header.get("threads", w.threads)
+        if req is not None and req.calibrating and w.attempt == req.attempts:
+            self._calibration_done(req, m.header.get("calibration") if m.type == MsgType.DONE else None)
         if req is not None and not req.future.done() and w.attempt == req.attempts:
             req.results.append(m)  # (a brick of an earlier, crashed attempt is ignored)
             if len(req.results) == req.parts:
@@ -437,6 +481,8 @@ class RenderServer:
         w.writer.close()
         status = await self._reap(w.pid)
         req, w.request = w.request, None
+        if req is not None and req.calibrating:
+            self._calibration_done(req, None)  # a retry (or the next request of that scene) calibrates again
         if not self._closing:
             self.stats["crashed"] += 1
             self._crash_times.append(time.monotonic())
@@ -500,8 +546,9 @@ class RenderServer:
         self.stats["timeouts"] += 1
         if req is not None and not req.future.done():
             self.stats["failed"] += 1
+            what, limit = ("calibrating", self.cfg.calibration_timeout) if req.calibrating else ("rendering", self.cfg.render_timeout)
             req.future.set_result(Message(MsgType.ERROR, {
-                "code": "timeout", "message": f"rendering took longer than {self.cfg.render_timeout:g} s; the worker was restarted"}))
+                "code": "timeout", "message": f"{what} took longer than {limit:g} s; the worker was restarted"}))
         log.warning("worker %d (pid %d) exceeded %.1f s: killing it", w.wid, w.pid, self.cfg.render_timeout)
         _kill(w.pid)
 
@@ -511,20 +558,48 @@ class RenderServer:
         # in worker-id order, so brick i tends to land on the same worker (its brick cache)
         return sorted((w for w in self.workers.values() if w.state == "idle" and not w.control), key=lambda w: w.wid)
 
+    def _next_request(self) -> Request | None:
+        """The first waiting request that can go now: one whose scene is being calibrated by
+        another request waits for that table (the others pass it)."""
+        for req in self.queue:
+            if req.qkey is None or req.client_gone() or req.qkey in self._calibrations or req.qkey not in self._calibrating:
+                return req
+        return None
+
     def _pump(self) -> None:
         """Hand waiting requests to idle workers (called whenever either changes)."""
         while self.queue and not self._closing:
             idle = self.idle_workers()
             if not idle:
                 return
-            req = self.queue.popleft()
+            req = self._next_request()
+            if req is None:
+                return
+            self.queue.remove(req)
             if req.client_gone():
                 req.gone = True
                 self.stats["dropped"] += 1
                 if not req.future.done():
                     req.future.set_result(Message(MsgType.ERROR, {"code": "gone", "message": "client went away"}))
                 continue
-            can_brick = self.cfg.split == "auto" and all("brick" in w.job_types for w in idle)
+            sv = self.store.volumes.get(req.header.get("volume"))
+            if sv is None:  # deleted after this request was retried (a crash): as if it had been queued
+                if not req.future.done():
+                    req.future.set_result(Message(MsgType.ERROR, {"code": "volume_deleted", "field": "volume",
+                                                                  "message": f"volume {req.header.get('volume')!r} was deleted"}))
+                continue
+            if req.qkey is not None:
+                table = self._calibrations.get(req.qkey)
+                if table is not None:
+                    self._calibrations.move_to_end(req.qkey)
+                    if req.kind == "quality":
+                        req.future.set_result(Message(MsgType.QUALITY_REPLY, {**table, "cached": True}))
+                        continue
+                    self._apply_choice(req, table)
+                else:
+                    req.calibrating, req.block = True, sv.shm.name
+                    self._calibrating.add(req.qkey)
+            can_brick = self.cfg.split == "auto" and all("brick" in w.job_types for w in idle) and not req.calibrating
             n = split_count(len(idle), len(self.queue), can_brick)
             req.parts, req.results = n, []
             req.attempts += 1
@@ -535,8 +610,38 @@ class RenderServer:
             for w, job in zip(idle[:n], jobs):
                 self._start(w, req, job)
 
+    def _apply_choice(self, req: Request, table: dict) -> None:
+        """quality=auto with a cached table: choose here and override the knobs."""
+        from renderer.quality import choose
+
+        choice = choose(calibration_from_json(table), req.budget_ms)
+        req.choice = choice_json(choice, req.budget_ms)
+        req.header = {**req.header, "params": override(req.scene_params, choice.setting)}
+
+    def _calibration_done(self, req: Request, table: dict | None) -> None:
+        self._calibrating.discard(req.qkey)
+        req.calibrating = False
+        sv = self.store.volumes.get(table["volume"]) if table else None
+        if table and (sv is None or sv.shm.name != req.block):
+            log.info("calibration of %s discarded: the volume was deleted meanwhile", table["volume"])
+        elif table:
+            self._calibrations[req.qkey] = table
+            self._calibrations.move_to_end(req.qkey)
+            while len(self._calibrations) > self.cfg.calibrations_kept:
+                self._calibrations.popitem(last=False)
+            self.stats["calibrations"] += 1
+            log.info("calibrated %s for %s in %.0f ms (worker pid %s): frontier %s", table["volume"], req.qkey,
+                     table.get("calibration_ms", 0), table.get("pid"), " < ".join(table["frontier"]))
+
     def _jobs_for(self, req: Request, n: int, threads: int) -> list[dict]:
         h = req.header
+        if req.calibrating:
+            spec = {"angles": calibration_angles(self.cfg.calibration_angles), "frames": self.cfg.calibration_frames}
+            if req.kind == "quality":
+                return [{"job": "calibrate", "id": req.id, "volume": h["volume"], "params": h["params"],
+                         "calibrate": spec, "threads": threads}]
+            return [{"job": "frame", "id": req.id, "volume": h["volume"], "params": h["params"], "format": h["format"],
+                     "size": h.get("size"), "threads": threads, "calibrate": spec, "budget_ms": req.budget_ms}]
         if n == 1:
             return [{"job": "frame", "id": req.id, "volume": h["volume"], "params": h["params"],
                      "format": h["format"], "size": h.get("size"), "threads": threads}]
@@ -548,7 +653,8 @@ class RenderServer:
         w.state, w.request, w.job_started, w.timed_out = "busy", req, time.perf_counter(), False
         w.attempt = req.attempts
         w.writer.writelines(frames(MsgType.JOB, job))
-        w.timer = asyncio.get_running_loop().call_later(self.cfg.render_timeout, self._on_timeout, w)
+        limit = self.cfg.calibration_timeout if job.get("calibrate") else self.cfg.render_timeout
+        w.timer = asyncio.get_running_loop().call_later(limit, self._on_timeout, w)
 
     # ---- clients ----------------------------------------------------------------------
 
@@ -566,6 +672,8 @@ class RenderServer:
                 return
             if m.type == MsgType.RENDER:
                 await self._render(m, reader, writer)
+            elif m.type == MsgType.QUALITY:
+                await self._render(m, reader, writer, kind="quality")
             elif m.type == MsgType.STATUS:
                 await write_message(writer, MsgType.STATUS_REPLY, self.status(bool(m.header.get("memory"))))
             elif m.type == MsgType.VOLUMES:
@@ -608,15 +716,23 @@ class RenderServer:
             msg = str(e)
             fld = next((k for k in params if msg.startswith(k) or f"'{k}'" in msg), None)
             return Message(MsgType.ERROR, {"code": "bad_params", "field": fld, "message": msg})
-        return {"volume": name, "params": params, "format": fmt, "size": size}
+        out = {"volume": name, "params": params, "format": fmt, "size": size}
+        q = h.get("quality")
+        if q is not None:
+            b = q.get("budget_ms") if isinstance(q, dict) else None
+            if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b <= 0:
+                return Message(MsgType.ERROR, {"code": "bad_params", "field": "budget_ms",
+                                               "message": f"quality.budget_ms must be a number > 0 (milliseconds), got {b!r}"})
+            out["quality"] = {"budget_ms": float(b)}
+        return out
 
     def retry_after(self) -> int:
         waiting = len(self.queue) + sum(1 for w in self.workers.values() if w.state == "busy")
         return max(1, math.ceil(waiting * self.avg_frame_s / max(1, len(self.workers))))
 
-    async def _render(self, m: Message, reader, writer) -> None:
-        self.stats["requests"] += 1
-        v = self.validate(m.header)
+    async def _render(self, m: Message, reader, writer, kind: str = "render") -> None:
+        self.stats["requests" if kind == "render" else "quality_requests"] += 1
+        v = self.validate(m.header if kind == "render" else {**m.header, "format": "png", "quality": None})
         if isinstance(v, Message):
             self.stats["invalid"] += 1
             await write_message(writer, v.type, v.header)
@@ -630,7 +746,15 @@ class RenderServer:
                 "retry_after": self.retry_after(), "queued": len(self.queue), "capacity": self.cfg.queue_length,
                 "message": f"render queue full ({len(self.queue)} waiting for {len(self.workers)} workers)"})
             return
-        req = Request(next(self._rid), v, reader, asyncio.get_running_loop().create_future())
+        req = Request(next(self._rid), v, reader, asyncio.get_running_loop().create_future(), kind=kind)
+        if kind == "quality" or "quality" in v:
+            req.qkey, req.scene_params = scene_key(v["volume"], v["params"]), v["params"]
+            req.budget_ms = v.get("quality", {}).get("budget_ms")
+            table = self._calibrations.get(req.qkey)
+            if kind == "quality" and table is not None:  # no queue slot needed
+                self._calibrations.move_to_end(req.qkey)
+                await write_message(writer, MsgType.QUALITY_REPLY, {**table, "cached": True})
+                return
         self.queue.append(req)
         self._pump()
         watch = asyncio.ensure_future(reader.read(1))  # b"" = EOF: the client has gone away
@@ -648,9 +772,17 @@ class RenderServer:
                 req.future.set_result(Message(MsgType.ERROR, {"code": "gone", "message": "client went away"}))
             return  # in flight: the worker finishes, _complete counts it as abandoned
         res: Message = req.future.result()
-        if res.type == MsgType.DONE:
+        if res.type == MsgType.QUALITY_REPLY:  # a table that was cached by the time the request was dispatched
+            await write_message(writer, res.type, res.header)
+        elif res.type == MsgType.DONE and kind == "quality":
+            await write_message(writer, MsgType.QUALITY_REPLY, {**res.header["calibration"], "cached": False})
+        elif res.type == MsgType.DONE:
             now = time.perf_counter()
             h = dict(res.header)
+            if h.pop("calibration", None) is not None:
+                h["calibrated"] = True  # this request ran the calibration
+            elif req.choice is not None:
+                h["quality"], h["calibrated"] = req.choice, False
             h.update(queue_ms=round(((req.t_dispatched or now) - req.t_arrived) * 1e3, 3),
                      server_ms=round((now - req.t_arrived) * 1e3, 3), workers=req.parts,
                      worker_pids=[r.header.get("pid") for r in req.results], attempts=req.attempts,
@@ -777,6 +909,8 @@ class RenderServer:
                                            "message": f"volume {name!r} is {what}; only uploaded volumes can be deleted"})
         self.store.remove(name)
         self._volumes.pop(name, None)
+        for k in [k for k, t in self._calibrations.items() if t.get("volume") == name]:
+            del self._calibrations[k]
         failed = 0
         for req in [r for r in self.queue if r.header.get("volume") == name]:
             self.queue.remove(req)
@@ -810,6 +944,8 @@ class RenderServer:
             "stats": dict(self.stats),
             "volumes": self.store.names(),
             "volume_bytes": self.store.nbytes,
+            "calibrations": {"cached": len(self._calibrations), "running": len(self._calibrating),
+                             "frames": self.cfg.calibration_frames, "angles": self.cfg.calibration_angles},
             "addresses": [str(a) for a in self.addresses],
         }
         if memory:

@@ -1,4 +1,4 @@
-"""Render parameters as they travel (JSON).
+"""Render parameters as they travel (JSON), and the quality knob's tables.
 
 The protocol carries JSON, never Python objects, so a transfer function crosses it as one of
   "grey"                                    a preset name (renderer.transfer.PRESETS)
@@ -15,16 +15,29 @@ Window/level opacity: the ramp rises from 0 at ``center - width/2`` to :data:`WI
 at ``center + width/2`` (grey = the value's place in the volume's range).  0.25 is the
 ``grey`` preset's opacity, so a window is "the grey preset, placed by hand"; it is fixed
 rather than a third parameter because a window in a radiology viewer has two.
+
+quality=auto: :func:`scene_key` is what a calibration depends on (the volume and every
+parameter except the view and the knobs the calibration itself varies); tables travel as
+JSON (:func:`calibration_to_json` / :func:`calibration_from_json`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 
+from renderer import quality
 from renderer.pipeline import RenderParams
 from renderer.transfer import PRESETS, TransferFunction, custom, window_ramp
 
 WINDOW_AMAX = 0.25
+
+#: RenderParams fields that select a calibration's scene; the view (rx, ry, rz), the knobs
+#: (quality.KNOBS) and ``octree`` (calibrated as "auto") are the calibration's own.
+SCENE_FIELDS = tuple(f.name for f in dataclasses.fields(RenderParams)
+                     if f.name not in ("rx", "ry", "rz", "octree", *quality.KNOBS))
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(RenderParams)}
 
 
 def tf_from_json(tf, stats: dict | None = None) -> str | TransferFunction:
@@ -64,3 +77,66 @@ def params_from_json(params: dict, stats: dict | None = None) -> RenderParams:
     if "tf" in kw:
         kw["tf"] = tf_from_json(kw["tf"], stats)
     return RenderParams(**kw)
+
+
+def _canonical_tf(tf):
+    if isinstance(tf, (list, tuple)):
+        return [[float(x) for x in row] for row in tf]
+    if isinstance(tf, dict) and "window" in tf:
+        return {"window": [float(x) for x in tf["window"]]}
+    return tf
+
+
+def scene(params: dict) -> dict:
+    """The scene part of JSON ``params``, defaults filled in, numbers canonical."""
+    out = {}
+    for k in SCENE_FIELDS:
+        v = params.get(k, _DEFAULTS[k])
+        if k == "tf":
+            v = _canonical_tf(v)
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            v = float(v)
+        out[k] = v
+    return out
+
+
+def scene_key(volume: str, params: dict) -> str:
+    return json.dumps({"volume": volume, **scene(params)}, sort_keys=True, separators=(",", ":"))
+
+
+def override(params: dict, setting: dict) -> dict:
+    """JSON ``params`` with a calibrated setting's knobs (and the octree mode it was timed with)."""
+    return {**params, **setting, "octree": "auto"}
+
+
+# ---- calibration tables -----------------------------------------------------------------
+
+
+def calibration_to_json(cal: quality.Calibration, volume: str, params: dict, frames: int, ms: float, **extra) -> dict:
+    return {
+        "volume": volume,
+        "scene": scene(params),
+        "angles": [list(a) for a in cal.angles],
+        "frames": frames,
+        "calibration_ms": round(ms, 1),
+        "points": [{"label": p.label, "setting": p.setting, "ms": round(p.ms, 3), "error": p.error, "frontier": p.frontier}
+                   for p in cal.points],
+        "frontier": [p.label for p in cal.frontier],
+        "reference": quality.label(quality.REFERENCE),
+        **extra,
+    }
+
+
+def calibration_from_json(table: dict) -> quality.Calibration:
+    pts = [quality.Point(dict(p["setting"]), float(p["ms"]), float(p["error"])) for p in table["points"]]
+    return quality.Calibration(table["volume"], pts, tuple(tuple(a) for a in table["angles"]))
+
+
+def choice_json(choice: quality.Choice, budget_ms: float) -> dict:
+    return {"label": choice.label, "setting": choice.setting, "predicted_ms": round(choice.predicted_ms, 3),
+            "error": choice.error, "fits": choice.fits, "budget_ms": budget_ms}
+
+
+def header_value(q: dict) -> str:
+    """The X-Quality header: the chosen setting's label, '; over budget' when it does not fit."""
+    return q["label"] + ("" if q.get("fits", True) else "; over budget")

@@ -26,6 +26,11 @@ Job types (``JOBS``): the header's ``job`` names the handler.
   brick   one brick of a frame decomposed by renderer.bricks (plan / render_part); the
           payload is the brick's Subframe (acc float32 + zfirst int32); the render server
           merges the subframes (renderer.bricks.merge) and encodes the image.
+  calibrate  renderer.quality.calibrate of the volume for the job's scene (``calibrate``:
+          {angles, frames}); the reply header carries the table (server.scene), no payload.
+  A frame job may carry ``calibrate`` too (with ``budget_ms``): quality=auto on a scene not
+  calibrated yet - the worker calibrates, chooses (renderer.quality.choose), renders with
+  the chosen setting and returns the table with the image; the render server keeps it.
 
 Numba threads: each job header may carry ``threads``; the server sets it to
 ``max(1, cores // busy workers)`` at dispatch, so a lone request uses every core through
@@ -101,6 +106,19 @@ def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
         raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
     params = _params(volumes[name], job)
     threads = _set_threads(job.get("threads"))
+    chosen = table = None
+    if job.get("calibrate"):
+        from renderer.quality import choose
+
+        from .scene import choice_json
+
+        cal, table = _calibrate(volumes[name], params, job, threads)
+        budget = job.get("budget_ms")
+        if not (isinstance(budget, (int, float)) and budget > 0):
+            raise JobError("bad_params", f"budget_ms must be > 0, got {budget!r}", field="budget_ms")
+        choice = choose(cal, float(budget))
+        params = params.with_(octree="auto", **choice.setting)
+        chosen = choice_json(choice, float(budget))
     t0 = time.perf_counter()
     res = render(volumes[name], params)
     t1 = time.perf_counter()
@@ -124,7 +142,38 @@ def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
         "format": job.get("format", "png"),
         "bytes": len(data),
     }
+    if chosen is not None:
+        header.update(quality=chosen, calibration=table)
     return header, data
+
+
+def _calibrate(volume, params, job: dict, threads: int):
+    """renderer.quality.calibrate for the job's scene: (Calibration, JSON table)."""
+    from renderer.quality import calibrate
+
+    from .scene import calibration_to_json
+
+    spec = job["calibrate"]
+    try:
+        angles = tuple(tuple(float(x) for x in a) for a in spec["angles"])
+        frames = int(spec["frames"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise JobError("bad_params", f"bad calibration spec: {e}") from None
+    t0 = time.perf_counter()
+    cal = calibrate(volume, params, angles=angles, frames=frames)
+    ms = (time.perf_counter() - t0) * 1e3
+    return cal, calibration_to_json(cal, job.get("volume"), job.get("params", {}), frames, ms, pid=os.getpid(), threads=threads)
+
+
+@register_job("calibrate")
+def calibrate_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
+    name = job.get("volume")
+    if name not in volumes:
+        raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
+    params = _params(volumes[name], job)
+    threads = _set_threads(job.get("threads"))
+    _, table = _calibrate(volumes[name], params, job, threads)
+    return {"id": job.get("id"), "job": "calibrate", "pid": os.getpid(), "threads": threads, "calibration": table}, b""
 
 
 _PLANS: dict = {}

@@ -96,6 +96,17 @@ class RenderClient:
             raise RenderFailed(m.header)
         raise RenderServerUnavailable(f"unexpected reply {m.type.name} to DROP_VOLUME")
 
+    async def quality(self, volume: str, params: dict) -> dict:
+        """QUALITY: the calibration table of ``volume`` for a scene (calibrated if needed)."""
+        m = await self.call(MsgType.QUALITY, {"volume": volume, "params": params})
+        if m.type == MsgType.QUALITY_REPLY:
+            return m.header
+        if m.type == MsgType.BUSY:
+            raise RenderServerBusy(m.header.get("message", "render server busy"), int(m.header.get("retry_after", 1)))
+        if m.type == MsgType.ERROR:
+            raise RenderFailed(m.header)
+        raise RenderServerUnavailable(f"unexpected reply {m.type.name} to QUALITY")
+
     async def volumes(self) -> list[dict]:
         m = await self.call(MsgType.VOLUMES, {}, timeout=10.0)
         if m.type != MsgType.VOLUMES_REPLY:

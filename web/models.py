@@ -10,8 +10,10 @@ here, provided it is a bool, a number or a registered choice.
 Service-level fields added here: ``volume`` (a loaded volume's name), ``window_center`` and
 ``window_width`` (window/level: both or neither; they replace ``tf`` by the grey ramp
 ``window_ramp(center, width, 0.25)`` over the volume's range, see server/scene.py),
-``size`` (longer side of the image in pixels, 16..2048; default: the native render size)
-and ``format`` (png | gif).  Unknown field names are rejected (``extra="forbid"``): a typo
+``quality`` (manual | auto) and ``budget_ms`` (a frame-time budget > 0, required by
+auto, ignored by manual: the render server renders the most accurate calibrated setting
+predicted to fit it, see server/render_server.py), ``size`` (longer side of the image in
+pixels, 16..2048; default: the native render size) and ``format`` (png | gif).  Unknown field names are rejected (``extra="forbid"``): a typo
 such as ``rotx=30`` is a 422, not a silently ignored parameter.
 
 Two models share the fields: :data:`RenderRequest` (GET, query parameters: ``tf`` is a
@@ -46,9 +48,11 @@ LABELS = {
     "ert": "early ray termination opacity", "sampling": "samples per voxel",
     "octree_threshold": "octree threshold", "volume": "volume", "size": "image size (px)", "format": "format",
     "window_center": "window center (data units)", "window_width": "window width (data units)",
+    "quality": "quality (auto: best within the budget)", "budget_ms": "frame budget (ms)",
 }
 #: Placeholders of number inputs whose default is "not set".
-PLACEHOLDERS = {"size": "native", "window_center": "off", "window_width": "off"}
+PLACEHOLDERS = {"size": "native", "window_center": "off", "window_width": "off", "budget_ms": "ms, for auto"}
+QUALITY_MODES = ("manual", "auto")
 WINDOW_FIELDS = ("window_center", "window_width")
 
 GET_TF_MESSAGE = ("custom transfer functions ([[value, r, g, b, a], ...] control points) are accepted only in the JSON "
@@ -109,6 +113,10 @@ def _fields(body: bool = False) -> dict:
                                                           description="window/level centre in data units (with window_width)"))
     out["window_width"] = (typing.Optional[float], Field(None, gt=0, allow_inf_nan=False,
                                                          description="window/level width in data units, > 0 (with window_center)"))
+    out["quality"] = (Literal[QUALITY_MODES], Field("manual", description="manual: the parameters as given; auto: the most "
+                      "accurate calibrated setting (filter, classification, sampling, ert, octree_threshold) predicted to fit budget_ms"))
+    out["budget_ms"] = (typing.Optional[float], Field(None, gt=0, allow_inf_nan=False,
+                                                      description="frame-time budget in ms for quality=auto (> 0)"))
     out["size"] = (typing.Optional[int], Field(None, ge=MIN_SIZE, le=MAX_SIZE,
                                                description=f"longer image side in pixels [{MIN_SIZE}, {MAX_SIZE}]; default native"))
     out["format"] = (Literal[API_FORMATS], Field("png", description="png or gif"))
@@ -148,7 +156,13 @@ class _Base(BaseModel):
             errs.append((missing, f"window/level needs both window_center and window_width; {given[0]} was given alone"))
         elif given and "tf" in self.model_fields_set:
             errs.append(("tf", "give either tf or window_center/window_width, not both (the window is a transfer function)"))
+        if getattr(self, "quality", "manual") == "auto" and self.budget_ms is None:
+            errs.append(("budget_ms", "quality=auto needs budget_ms, the frame-time budget in milliseconds (> 0)"))
         return errs
+
+    def quality_header(self) -> dict | None:
+        """The RENDER header's ``quality`` (auto only)."""
+        return {"budget_ms": self.budget_ms} if self.quality == "auto" else None
 
 
 class _QueryBase(_Base):
@@ -182,6 +196,28 @@ RenderBody: type[_Base] = create_model("RenderBody", __base__=_BodyBase,
                                        **_fields(body=True))
 
 
+def _scene_fields() -> dict:
+    from server.scene import SCENE_FIELDS
+
+    f = _fields()
+    return {k: f[k] for k in (*SCENE_FIELDS, *WINDOW_FIELDS)}
+
+
+class _SceneBase(_QueryBase):
+    def scene_params(self) -> dict:
+        from server.scene import SCENE_FIELDS
+
+        out = {k: getattr(self, k) for k in SCENE_FIELDS}
+        if self.window_center is not None and self.window_width is not None:
+            out["tf"] = {"window": [self.window_center, self.window_width]}
+        return out
+
+
+SceneQuery: type[_Base] = create_model("SceneQuery", __base__=_SceneBase,
+                                       __doc__="The scene a calibration is for: RenderParams minus the view and the quality knobs.",
+                                       **_scene_fields())
+
+
 def allowed_values(name: str):
     """What a field accepts, for error messages and the form: a list of choices, a range
     dict {min, max, min_exclusive}, or None."""
@@ -189,6 +225,10 @@ def allowed_values(name: str):
         return list(PARAM_CHOICES[name])
     if name == "format":
         return list(API_FORMATS)
+    if name == "quality":
+        return list(QUALITY_MODES)
+    if name == "budget_ms":
+        return {"min": 0, "max": None, "min_exclusive": True}
     if name == "size":
         return {"min": MIN_SIZE, "max": MAX_SIZE, "min_exclusive": False}
     if name in PARAM_RANGES:

@@ -16,7 +16,7 @@ from web.cli import build_parser
 from web.models import API_FORMATS, RenderBody, RenderRequest, allowed_values
 
 #: fields of the service, after the renderer's own
-SERVICE_FIELDS = ["window_center", "window_width", "size", "format"]
+SERVICE_FIELDS = ["window_center", "window_width", "quality", "budget_ms", "size", "format"]
 from web.pages import render_form
 
 

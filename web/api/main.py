@@ -2,8 +2,9 @@
 
 from fastapi import APIRouter
 
-from web.api.routes import render, volumes
+from web.api.routes import quality, render, volumes
 
 api_router = APIRouter()
 api_router.include_router(render.router)
 api_router.include_router(volumes.router)
+api_router.include_router(quality.router)

@@ -18,10 +18,13 @@
     return q;
   }
 
+  // service-only fields: the command line renders in-process, without the quality knob
+  const NOT_CLI = new Set(["format", "quality", "budget_ms"]);
+
   function cli(q) {
     const parts = ["permweb render"];
     for (const el of form.elements) {
-      if (!el.name || el.name === "format") continue;
+      if (!el.name || NOT_CLI.has(el.name)) continue;
       const flag = "--" + el.name.replace(/_/g, "-");
       if (el.type === "checkbox") {
         if (String(el.checked) !== el.dataset.default) parts.push(el.checked ? flag : "--no-" + el.name.replace(/_/g, "-"));
@@ -54,7 +57,9 @@
       timing.textContent = `render ${Number(r.headers.get("X-Render-Ms")).toFixed(1)} ms` +
         ` · encode ${Number(r.headers.get("X-Encode-Ms")).toFixed(1)} ms` +
         ` · round trip ${wall.toFixed(0)} ms · ${r.headers.get("X-Workers")} worker(s)` +
-        ` · ${q.get("format").toUpperCase()} ${blob.size} bytes · native ${r.headers.get("X-Native-Size")}`;
+        ` · ${q.get("format").toUpperCase()} ${blob.size} bytes · native ${r.headers.get("X-Native-Size")}` +
+        (r.headers.get("X-Quality") ? ` · quality ${r.headers.get("X-Quality")}` +
+          ` (predicted ${Number(r.headers.get("X-Quality-Predicted-Ms")).toFixed(1)} ms)` : "");
       stages.replaceChildren(...(r.headers.get("X-Stages") || "").split(", ").filter(Boolean).map((s) => {
         const [name, status] = s.split("=");
         const li = document.createElement("li");

@@ -4,10 +4,15 @@ Both take the same fields (:class:`web.models.RenderRequest`): GET as query para
 POST as a JSON object (:class:`web.models.RenderBody`, where ``tf`` may also be custom
 control points ``[[value, r, g, b, a], ...]``; GET refuses those with a 422 saying so).
 ``window_center`` + ``window_width`` (both, or neither) render the grey window ramp
-instead of ``tf``.  The answer carries
+instead of ``tf``.  ``quality=auto&budget_ms=N`` lets the render server choose the most
+accurate calibrated setting predicted to fit N ms (the first request for a scene waits for
+its calibration).  The answer carries
   X-Render-Ms    the renderer's own time for the frame (sum of its stages)
   X-Stages       which stages ran / were cached / were skipped ("gradient=skipped, ...")
   X-Workers      how many render workers took part (1 for a whole frame, more for bricks)
+  X-Quality      (quality=auto) the chosen setting's label, "; over budget" when even the
+                 fastest calibrated setting is predicted to exceed the budget
+  X-Quality-Predicted-Ms, X-Quality-Error, X-Calibrated (whether this request calibrated)
 and, for diagnostics, X-Encode-Ms, X-Queue-Ms (waiting for a worker), X-Server-Ms (time
 inside the render server), X-Worker-Pids, X-Native-Size (the render's own rows x cols).
 
@@ -25,6 +30,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, Response
 
 from renderer.image import media_type
+from server.scene import header_value
 from web.api.deps import ClientDep, SettingsDep
 from web.errors import field_error, unprocessable
 from web.models import RenderBody, RenderRequest
@@ -54,6 +60,8 @@ async def render_response(request: Request, q: RenderRequest | RenderBody, clien
     if cross:
         return unprocessable([field_error(f, msg, where=where) for f, msg in cross])
     header = {"volume": q.volume, "params": q.render_params(), "format": q.format, "size": q.size}
+    if q.quality_header():
+        header["quality"] = q.quality_header()
     call = asyncio.ensure_future(client.render(header))
     gone = asyncio.ensure_future(_until_disconnected(request))
     try:
@@ -80,6 +88,10 @@ async def render_response(request: Request, q: RenderRequest | RenderBody, clien
         "X-Native-Size": f"{rows}x{cols}",
         "Cache-Control": "no-store",
     }
+    if h.get("quality"):
+        qh = h["quality"]
+        headers.update({"X-Quality": header_value(qh), "X-Quality-Predicted-Ms": f"{qh['predicted_ms']:.3f}",
+                        "X-Quality-Error": f"{qh['error']:.6g}", "X-Calibrated": "yes" if h.get("calibrated") else "no"})
     return Response(content=m.payload, media_type=media_type(q.format), headers=headers)
 
 
