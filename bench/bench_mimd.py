@@ -31,9 +31,8 @@ is part of the timed frame, as the paper's "all output images are 256x256".
 
 Frames: each frame is a new view (ry advances 7 degrees per frame from (30, 20, 10)).  A
 brick's data region is an object-space box (view-independent), so each worker keeps its
-bricks' classified regions in its Volume's LRU cache across frames as long as they fit
-(4 entries: 4 bricks per worker with the octree off do); "PPS ms" (summed over bricks)
-shows it.  One warm-up frame per configuration at another view, then the median of the
+bricks' classified regions in its Volume's cache across frames (bounded by bytes, 1 GiB,
+renderer.volume.CACHE_BYTES); "PPS ms" (summed over bricks) shows it.  One warm-up frame per configuration at another view, then the median of the
 timed frames, configurations interleaved round-robin.
 
 Load balance (bricks.spread) on the real head: 16 bricks, 2 workers, preset mri_head with
