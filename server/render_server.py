@@ -93,7 +93,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from renderer.pipeline import RenderParams  # imported before forking: numba's modules are shared
+from renderer.pipeline import RenderParams  # noqa: F401  imported before forking: numba's modules are shared
 
 from . import memstat, worker
 from .protocol import Address, Message, MsgType, ProtocolError, frames, read_message, send_message, write_message

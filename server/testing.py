@@ -3,6 +3,7 @@ and for measurements.  Nothing here is mocked: it is `python -m server` and uvic
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -165,3 +166,20 @@ def start_web(tmp: Path, socket_path: str, port: int | None = None, extra_env: d
             time.sleep(0.1)
     web.stop()
     raise TimeoutError(f"web tier did not come up on {web.url}:\n{web.log()}")
+
+
+@contextlib.contextmanager
+def running_stack(tmp: Path, volumes: list[str], workers: int = 2, queue_length: int = 4,
+                  extra_env: dict | None = None):
+    """Render server + web tier for a test; both stopped on exit, whatever happened."""
+    rs = start_render_server(tmp, volumes, workers=workers, queue_length=queue_length, extra_env=extra_env)
+    try:
+        web = start_web(tmp, rs.socket_path, extra_env=extra_env)
+    except BaseException:
+        rs.stop()
+        raise
+    try:
+        yield rs, web
+    finally:
+        web.stop()
+        rs.stop()

@@ -26,7 +26,9 @@ from web.models import ADVANCED, LABELS, PLACEHOLDERS, RenderRequest
 router = APIRouter(include_in_schema=False)
 
 #: Form defaults that differ from the API's (the API's size default is the native size).
-FORM_DEFAULTS = {"size": 256}
+#: A person opening the page gets a shaded, coloured head at once; the API keeps the
+#: renderer's plain defaults (grey ramp, no shading) so a bare request stays cheap.
+FORM_DEFAULTS = {"size": 256, "tf": "mri_head", "shading": True}
 
 
 def _template() -> Template:

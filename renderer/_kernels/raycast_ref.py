@@ -12,7 +12,7 @@ import numpy as np
 
 from ..view import unpermute_table
 from .pps_ref import lut_lookup, shade_factor
-from .raycast import FILTER_ZOH, MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE, ZNONE
+from .raycast import FILTER_ZOH, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE, ZNONE
 
 
 def sample_points(data, p, filt):

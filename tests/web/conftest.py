@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from renderer.phantoms import sphere
-from server.testing import start_render_server, start_web
+from server.testing import running_stack
 
 #: A head render that takes seconds in one worker.
 SLOW = {"rx": 30.0, "sampling": 3.0, "shading": True, "tf": "mri_head"}
@@ -23,27 +23,12 @@ def phantom_path(tmp_path_factory):
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory, phantom_path):
     """Render server (head + 32^3 phantom, 2 workers, 8 queue slots) + web tier."""
-    tmp = tmp_path_factory.mktemp("stack")
-    rs = start_render_server(tmp, ["mri_head", phantom_path], workers=2, queue_length=8)
-    try:
-        web = start_web(tmp, rs.socket_path)
-    except BaseException:
-        rs.stop()
-        raise
-    yield rs, web
-    web.stop()
-    rs.stop()
+    with running_stack(tmp_path_factory.mktemp("stack"), ["mri_head", phantom_path], workers=2, queue_length=8) as s:
+        yield s
 
 
 @pytest.fixture
 def small_stack(tmp_path, phantom_path):
     """A throw-away stack (1 worker, no queue) for tests that overload or kill it."""
-    rs = start_render_server(tmp_path, ["mri_head", phantom_path], workers=1, queue_length=0)
-    try:
-        web = start_web(tmp_path, rs.socket_path)
-    except BaseException:
-        rs.stop()
-        raise
-    yield rs, web
-    web.stop()
-    rs.stop()
+    with running_stack(tmp_path, ["mri_head", phantom_path], workers=1, queue_length=0) as s:
+        yield s

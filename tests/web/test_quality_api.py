@@ -20,7 +20,7 @@ import pytest
 from renderer import quality
 from renderer.phantoms import sphere
 from server.scene import calibration_from_json
-from server.testing import start_render_server, start_web
+from server.testing import running_stack
 
 ENV = {"PERMWEB_CALIBRATION_FRAMES": "1", "PERMWEB_CALIBRATION_ANGLES": "1"}
 SCENE = {"volume": "mri_head", "tf": "mri_head"}
@@ -28,16 +28,8 @@ SCENE = {"volume": "mri_head", "tf": "mri_head"}
 
 @pytest.fixture(scope="module")
 def q_stack(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("quality")
-    rs = start_render_server(tmp, ["mri_head"], workers=2, queue_length=8, extra_env=ENV)
-    try:
-        web = start_web(tmp, rs.socket_path, extra_env=ENV)
-    except BaseException:
-        rs.stop()
-        raise
-    yield rs, web
-    web.stop()
-    rs.stop()
+    with running_stack(tmp_path_factory.mktemp("quality"), ["mri_head"], workers=2, queue_length=8, extra_env=ENV) as s:
+        yield s
 
 
 def table(web, volume="mri_head", **scene):

@@ -27,7 +27,7 @@ from renderer.transfer import presets_for
 from renderer.volume import Volume
 from server.protocol import MsgType
 from server.readers import read_volume
-from server.testing import READY_TIMEOUT, start_render_server, start_web
+from server.testing import READY_TIMEOUT, running_stack, start_render_server
 from tests.server.test_readers import make_series
 from tests.web.conftest import SLOW
 
@@ -38,16 +38,9 @@ ENV = {"PERMWEB_MAX_UPLOAD_BYTES": str(MAX_BYTES), "PERMWEB_MAX_VOXELS": str(MAX
 
 @pytest.fixture(scope="module")
 def up_stack(tmp_path_factory, phantom_path):
-    tmp = tmp_path_factory.mktemp("upload")
-    rs = start_render_server(tmp, ["mri_head", phantom_path], workers=2, queue_length=8, extra_env=ENV)
-    try:
-        web = start_web(tmp, rs.socket_path, extra_env=ENV)
-    except BaseException:
-        rs.stop()
-        raise
-    yield rs, web
-    web.stop()
-    rs.stop()
+    with running_stack(tmp_path_factory.mktemp("upload"), ["mri_head", phantom_path], workers=2, queue_length=8,
+                       extra_env=ENV) as s:
+        yield s
 
 
 def npy(a) -> bytes:
