@@ -92,20 +92,14 @@ def to_reference_grid(image: np.ndarray, geom, ref_geom) -> np.ndarray:
     is the point ``(col - c_s[0], row - c_s[1]) * h_ref`` about the centre, which on the
     other canvas is pixel ``(p - c_s) * h_ref / h + c_s`` (see
     tests/renderer/test_pipeline.py::test_sampling_refines_the_grid_and_corrects_opacity).
-    Bilinear, zero outside (the background is transparent black).
+    Bilinear, zero outside (the background is transparent black): renderer.quality.to_grid,
+    the same resampling the quality knob's calibration uses.
     """
-    from scipy.ndimage import map_coordinates
+    from renderer.quality import to_grid
 
     if geom.image_shape == ref_geom.image_shape and np.allclose(geom.c_s, ref_geom.c_s) and geom.h == ref_geom.h:
         return np.asarray(image)
-    k = ref_geom.h / geom.h
-    rows, cols = np.mgrid[0 : ref_geom.image_shape[0], 0 : ref_geom.image_shape[1]].astype(np.float64)
-    fr = (rows - ref_geom.c_s[1]) * k + geom.c_s[1]
-    fc = (cols - ref_geom.c_s[0]) * k + geom.c_s[0]
-    out = np.empty(ref_geom.image_shape + (image.shape[2],), np.float32)
-    for ch in range(image.shape[2]):
-        out[..., ch] = map_coordinates(np.asarray(image[..., ch], np.float64), [fr, fc], order=1, mode="constant", cval=0.0)
-    return out
+    return to_grid(image, geom, ref_geom).astype(np.float32)
 
 
 def fmt_table(headers: list[str], rows: list[list], md: bool = False) -> str:

@@ -219,16 +219,10 @@ def render(volume, params=None, **kw) -> np.ndarray:
     from . import classify as classify_stage
     from . import shade as shade_stage
     from .gradient import gradient
-    from .pipeline import RenderParams, resolve_tf
+    from .pipeline import coerce_inputs, resolve_tf
     from .view import make_geometry
-    from .volume import Volume
 
-    if params is None:
-        params = RenderParams(**kw)
-    elif kw:
-        params = params.with_(**kw)
-    if not isinstance(volume, Volume):
-        volume = Volume(np.asarray(volume))
+    volume, params = coerce_inputs(volume, params, kw)
     geom = make_geometry(volume.shape, params.view, volume.spacing, params.sampling)
     st = volume.stats
     mask = inside_mask(geom)

@@ -341,18 +341,25 @@ def warp_stage(plan: FramePlan, sub, ms: float, filter_name: str) -> Stage:
     return Stage("warp_composite", "ran", ms, f"{filter_name}, {sub.owned} samples{leap}, {ert_note}")
 
 
-def render(volume: Volume, params: RenderParams | None = None, backend: str = "numba", **kw) -> RenderResult:
-    """Render one frame.  ``params`` fields may also be given as keywords.
-
-    Returns the float32 premultiplied RGBA image (rows = screen y, columns = screen x) and
-    the stage record.  ``backend="numpy"`` runs the plain-numpy twins of every kernel.
-    """
+def coerce_inputs(volume, params: RenderParams | None, kw: dict) -> tuple[Volume, RenderParams]:
+    """The (volume, params) of a render-like call: ``params`` fields may come as keywords,
+    a bare array becomes a Volume."""
     if params is None:
         params = RenderParams(**kw)
     elif kw:
         params = replace(params, **kw)
     if not isinstance(volume, Volume):
         volume = Volume(np.asarray(volume))
+    return volume, params
+
+
+def render(volume: Volume, params: RenderParams | None = None, backend: str = "numba", **kw) -> RenderResult:
+    """Render one frame.  ``params`` fields may also be given as keywords.
+
+    Returns the float32 premultiplied RGBA image (rows = screen y, columns = screen x) and
+    the stage record.  ``backend="numpy"`` runs the plain-numpy twins of every kernel.
+    """
+    volume, params = coerce_inputs(volume, params, kw)
     plan = prepare(volume, params, backend)
     clock = _Clock()
     sub = render_plan(plan, backend=backend)

@@ -49,12 +49,17 @@ def label(setting: dict) -> str:
 
 def on_grid(res: RenderResult, ref: RenderResult) -> np.ndarray:
     """``res.image`` resampled (bilinear) at the screen positions of ``ref``'s pixels."""
-    g, gr = res.geometry, ref.geometry
+    return to_grid(res.image, res.geometry, ref.geometry)
+
+
+def to_grid(image: np.ndarray, g, gr) -> np.ndarray:
+    """``image`` (rendered with geometry ``g``) resampled bilinearly, zero outside, at the
+    screen positions of the pixels of geometry ``gr``; float64 [rows, cols, C]."""
     k = gr.h / g.h  # one reference pixel in result pixels (h = mm per screen voxel)
     rows, cols = np.mgrid[0 : gr.image_shape[0], 0 : gr.image_shape[1]].astype(np.float64)
     r = (rows - gr.c_s[1]) * k + g.c_s[1]
     c = (cols - gr.c_s[0]) * k + g.c_s[0]
-    img = res.image.astype(np.float64)
+    img = np.asarray(image, dtype=np.float64)
     h, w = img.shape[:2]
     r0 = np.floor(r).astype(int)
     c0 = np.floor(c).astype(int)
@@ -62,7 +67,7 @@ def on_grid(res: RenderResult, ref: RenderResult) -> np.ndarray:
 
     def at(rr, cc):
         ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-        out = np.zeros(rr.shape + (4,))
+        out = np.zeros(rr.shape + (img.shape[2],))
         out[ok] = img[rr[ok], cc[ok]]
         return out
 

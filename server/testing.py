@@ -20,6 +20,17 @@ from .protocol import Address, Message, MsgType, ProtocolError, request
 READY_TIMEOUT = float(os.environ.get("PERMWEB_TEST_READY_TIMEOUT", "900"))
 
 
+def _terminate(proc: subprocess.Popen) -> None:
+    """SIGTERM, 15 s grace, then SIGKILL."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -78,13 +89,7 @@ class RenderServerProcess:
             return ""
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        _terminate(self.proc)
 
 
 def start_render_server(tmp: Path, volumes: list[str], workers: int = 2, queue_length: int = 4,
@@ -124,13 +129,7 @@ class WebProcess:
         return f"http://127.0.0.1:{self.port}"
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        _terminate(self.proc)
 
     def log(self) -> str:
         try:

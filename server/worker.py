@@ -85,13 +85,16 @@ def _set_threads(n: int | None) -> int:
     return n
 
 
-def _params(volume, job: dict):
-    """The job's JSON params as RenderParams; a custom transfer function or a window is
-    built here, against this volume's value range (server.scene)."""
+def _volume_and_params(volumes: dict, job: dict):
+    """The job's loaded volume and its JSON params as RenderParams; a custom transfer
+    function or a window is built here, against this volume's value range (server.scene)."""
     from .scene import params_from_json
 
+    name = job.get("volume")
+    if name not in volumes:
+        raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
     try:
-        return params_from_json(job.get("params", {}), volume.stats)
+        return volumes[name], params_from_json(job.get("params", {}), volumes[name].stats)
     except (TypeError, ValueError) as e:
         raise JobError("bad_params", str(e)) from None
 
@@ -101,10 +104,7 @@ def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
     from renderer.image import encode
     from renderer.pipeline import render
 
-    name = job.get("volume")
-    if name not in volumes:
-        raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
-    params = _params(volumes[name], job)
+    volume, params = _volume_and_params(volumes, job)
     threads = _set_threads(job.get("threads"))
     chosen = table = None
     if job.get("calibrate"):
@@ -112,7 +112,7 @@ def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
 
         from .scene import choice_json
 
-        cal, table = _calibrate(volumes[name], params, job, threads)
+        cal, table = _calibrate(volume, params, job, threads)
         budget = job.get("budget_ms")
         if not (isinstance(budget, (int, float)) and budget > 0):
             raise JobError("bad_params", f"budget_ms must be > 0, got {budget!r}", field="budget_ms")
@@ -120,7 +120,7 @@ def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
         params = params.with_(octree="auto", **choice.setting)
         chosen = choice_json(choice, float(budget))
     t0 = time.perf_counter()
-    res = render(volumes[name], params)
+    res = render(volume, params)
     t1 = time.perf_counter()
     try:
         data = encode(res.image, job.get("format", "png"), job.get("size"), grey=res.grey)
@@ -167,12 +167,9 @@ def _calibrate(volume, params, job: dict, threads: int):
 
 @register_job("calibrate")
 def calibrate_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
-    name = job.get("volume")
-    if name not in volumes:
-        raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
-    params = _params(volumes[name], job)
+    volume, params = _volume_and_params(volumes, job)
     threads = _set_threads(job.get("threads"))
-    _, table = _calibrate(volumes[name], params, job, threads)
+    _, table = _calibrate(volume, params, job, threads)
     return {"id": job.get("id"), "job": "calibrate", "pid": os.getpid(), "threads": threads, "calibration": table}, b""
 
 
@@ -190,23 +187,20 @@ def brick_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
     """
     from renderer import bricks
 
-    name = job.get("volume")
-    if name not in volumes:
-        raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
-    params = _params(volumes[name], job)
+    volume, params = _volume_and_params(volumes, job)
     try:
         n, i = int(job["parts"]), int(job["part"])
     except (TypeError, ValueError, KeyError) as e:
         raise JobError("bad_params", str(e)) from None
     threads = _set_threads(job.get("threads"))
-    key = (name, repr(sorted(job.get("params", {}).items())), n)
+    key = (job.get("volume"), repr(sorted(job.get("params", {}).items())), n)
     tasks = _PLANS.get(key)
     if tasks is None:
-        tasks = bricks.plan(volumes[name], params, n, estimate_cost=False)
+        tasks = bricks.plan(volume, params, n, estimate_cost=False)
         if len(_PLANS) > 64:
             _PLANS.clear()
         _PLANS[key] = tasks
-    part = bricks.render_part(volumes[name], tasks[i])
+    part = bricks.render_part(volume, tasks[i])
     sub = part.subframe
     acc = np.ascontiguousarray(sub.acc, dtype=np.float32)
     zf = np.ascontiguousarray(sub.zfirst, dtype=np.int32)

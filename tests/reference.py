@@ -41,7 +41,7 @@ import numpy as np
 from scipy import ndimage
 
 from renderer.gradient import gradient
-from renderer.pipeline import RenderParams
+from renderer.pipeline import RenderParams, coerce_inputs
 from renderer.transfer import TransferFunction, preset
 from renderer.view import Geometry, View, make_geometry
 from renderer.volume import Volume
@@ -209,12 +209,7 @@ def resolve(volume: Volume, tf) -> TransferFunction:
 
 def render_reference(volume, params: RenderParams | None = None, **kw) -> RefResult:
     """Render like renderer.pipeline.render, by the push form (any spacing and sampling)."""
-    if params is None:
-        params = RenderParams(**kw)
-    elif kw:
-        params = params.with_(**kw)
-    if not isinstance(volume, Volume):
-        volume = Volume(np.asarray(volume))
+    volume, params = coerce_inputs(volume, params, kw)
     if getattr(params, "octree_threshold", 0.0) > 0.0:
         raise NotImplementedError("the reference renders the exact image (octree threshold 0)")
     data = volume.data
