@@ -131,8 +131,7 @@ def _leaf_costs(volume: Volume, params: RenderParams):
     tree = whole.tree
     if tree is None:
         return None
-    nb = tree.dims[0]
-    busy = tree.empty[: int(np.prod(nb))].reshape(nb) == 0
+    busy = tree.busy
     big = np.repeat(np.repeat(np.repeat(busy, tree.leaf_size, 0), tree.leaf_size, 1), tree.leaf_size, 2)
     nz, ny, nx = volume.shape
     return np.ascontiguousarray(big[:nz, :ny, :nx])

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._kernels import pps
-from ._kernels import pps_ref
+from ._kernels import pps_ref, shading, shading_ref
 from .transfer import TransferFunction
 from .volume import Volume
 
@@ -24,7 +24,7 @@ def table(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0):
 def classify(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, backend: str = "numba", region=None):
     """Pre-classified volume, or of ``region`` = (start, stop) data index box (x, y, z),
     cached per (TF, step, region).  Returns (array, was_cached)."""
-    key = ("classified", tf.key, float(step_ratio), region)
+    key = ("classified", tf.key, float(step_ratio), region, backend)
     hit = volume.cache.get(key)
     if hit is not None:
         return hit, True
@@ -36,3 +36,29 @@ def classify(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, back
     out = np.empty(data.shape + (4,), dtype=np.float32)
     (pps if backend == "numba" else pps_ref).classify(data, lut, lo, scale, out)
     return volume.cache.put(key, out), False
+
+
+#: Largest value range classified per value (a 65,536-row table is 1 MiB of float32 RGBA).
+MAX_TABLE_VALUES = 1 << 16
+
+
+def value_table(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, backend: str = "numba"):
+    """(vtab float32 [V, 4], vbase) with vtab[i] the premultiplied classification of value
+    ``vbase + i``, for integer volumes whose values span at most ``MAX_TABLE_VALUES``; None
+    otherwise.  Each row is exactly the float32 that :func:`classify` stores for a voxel of
+    that value, so classifying per corner in the warp gives the pre-classified image without
+    the 16-byte-per-voxel classified volume.  Cached per (TF, step)."""
+    if volume.data.dtype.kind not in "iub":
+        return None
+    st = volume.stats
+    vbase, vtop = int(np.floor(st["vmin"])), int(np.ceil(st["vmax"]))
+    if vtop - vbase + 1 > MAX_TABLE_VALUES:
+        return None
+    key = ("value_table", tf.key, float(step_ratio), vbase, vtop, backend)
+    hit = volume.cache.get(key)
+    if hit is not None:
+        return hit
+    lut, lo, scale = table(volume, tf, step_ratio)
+    out = np.empty((vtop - vbase + 1, 4), dtype=np.float32)
+    (shading if backend == "numba" else shading_ref).value_table(lut, lo, scale, vbase, out)
+    return volume.cache.put(key, (out, vbase))

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from . import classify as classify_stage
-from . import composite, octree as octree_stage, shade as shade_stage
+from . import composite, normals as normals_stage, octree as octree_stage, shade as shade_stage
 from ._kernels.raycast import MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE
 from .gradient import GRADIENTS, gradient
 from .transfer import PRESETS, TransferFunction, preset
@@ -43,6 +43,7 @@ PARAM_CHOICES = {
     "gradient": GRADIENTS,
     "tf": PRESETS,
     "octree": octree_stage.OCTREE_MODES,
+    "normals": normals_stage.NORMALS,
 }
 #: Numeric parameters: (minimum, maximum, minimum is exclusive).  Angles are any finite number.
 PARAM_RANGES = {
@@ -77,6 +78,7 @@ class RenderParams:
     sampling: float = 1.0
     octree: str = "auto"
     octree_threshold: float = 0.0
+    normals: str = "quantized"
 
     def __post_init__(self) -> None:
         View(self.rx, self.ry, self.rz)  # validates the angles
@@ -94,6 +96,7 @@ class RenderParams:
             raise ValueError(f"sampling must be in [0.25, 4], got {self.sampling!r}")
         shade_stage.Lighting(self.ka, self.kd, self.ks, self.shininess)
         _choice("octree", self.octree, octree_stage.OCTREE_MODES)
+        _choice("normals", self.normals, normals_stage.NORMALS)
         if not (isinstance(self.octree_threshold, (int, float)) and 0.0 <= self.octree_threshold <= 255.0):
             raise ValueError(f"octree_threshold must be in [0, 255], got {self.octree_threshold!r}")
 
@@ -196,6 +199,10 @@ class FramePlan:
     grey: bool
     tree: octree_stage.Octree | None
     stages: list[Stage]
+    vtab: np.ndarray | None = None  # per-value classification (integer scalars, pre)
+    vbase: int = 0
+    quant: normals_stage.Quantised | None = None  # quantised gradients over data4
+    stab: np.ndarray | None = None  # this frame's shading table per code
 
 
 def whole_region(volume: Volume) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
@@ -218,9 +225,40 @@ def _region_gradient(volume: Volume, start, stop, operator: str) -> np.ndarray:
     return np.ascontiguousarray(g[crop])
 
 
+def _cached(volume: Volume, key, build):
+    """(value, "cached" | "ran") of ``volume.cache[key]``, building it on a miss."""
+    hit = volume.cache.get(key)
+    if hit is not None:
+        return hit, "cached"
+    return volume.cache.put(key, build()), "ran"
+
+
+def _gradient_stage(volume, params, start, stop, rkey, needed, composite_mode, exact, backend):
+    """The float32 gradient of the region, only where the exact shading path needs it."""
+    if not needed:
+        why = "shading off" if composite_mode else f"mode {params.mode} needs no gradient"
+        return None, Stage("gradient", "skipped", 0.0, why)
+    t0 = time.perf_counter()
+    if exact:
+        grad, status = _cached(volume, ("gradient", params.gradient, rkey),
+                               lambda: _region_gradient(volume, start, stop, params.gradient))
+        return grad, Stage("gradient", status, _ms(t0), f"{params.gradient} differences (shading on, exact normals)")
+    codes, status = _cached(volume, ("normals", params.gradient, rkey, backend),
+                            lambda: normals_stage.encode_region(volume, start, stop, params.gradient, backend))
+    return codes, Stage("gradient", status, _ms(t0), f"{params.gradient} differences, quantised "
+                        f"({normals_stage.CODES} directions, 256 lengths, 3 bytes per voxel)")
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+def _leaf_stats(volume, data, rkey, backend):
+    return _cached(volume, ("leafstats", backend, rkey, data.shape[3]), lambda: octree_stage.leaf_stats(data, backend))[0]
+
+
 def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region=None, geom=None) -> FramePlan:
     """Run the PPS stages the scene calls for on ``region`` (default: the whole volume)."""
-    clock = _Clock()
     if geom is None:
         geom = make_geometry(volume.shape, params.view, volume.spacing, params.sampling)
     start, stop = whole_region(volume) if region is None else region
@@ -229,80 +267,103 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region
     sl = _slices(start, stop)
     rkey = (start, stop)
     step_ratio = 1.0 / params.sampling
-    stages: list[Stage] = []
     composite_mode = params.mode == "composite"
-    needs_gradient = composite_mode and params.shading
     lighting = params.lighting
     light = shade_stage.headlight(geom.R)
+    pre_table = None
+    if composite_mode and params.classification == "pre":
+        pre_table = classify_stage.value_table(volume, resolve_tf(volume, params.tf), step_ratio, backend)
+    # quantised normals where the warp can use them: post-classification, or pre-classified
+    # integer scalars (classified per corner); float volumes shade the classified voxels
+    exact = params.normals == "exact" or (params.classification == "pre" and pre_table is None)
     lut, lut_lo, lut_scale = None, 0.0, 1.0
+    vtab, vbase, codes, stab = None, 0, None, None
     grey = True
     tree = None
-    clock.lap()
+    scalar = volume.data[sl][..., None]
 
-    grad = None
-    if needs_gradient:
-        key = ("gradient", params.gradient, rkey)
-        grad = volume.cache.get(key)
-        status = "cached" if grad is not None else "ran"
-        if grad is None:
-            grad = volume.cache.put(key, _region_gradient(volume, start, stop, params.gradient))
-        stages.append(Stage("gradient", status, clock.lap(), f"{params.gradient} differences (shading on)"))
-    else:
-        why = "shading off" if composite_mode else f"mode {params.mode} needs no gradient"
-        stages.append(Stage("gradient", "skipped", 0.0, why))
-
+    grad, gstage = _gradient_stage(volume, params, start, stop, rkey, composite_mode and params.shading,
+                                   composite_mode, exact, backend)
+    stages: list[Stage] = [gstage]
+    if not exact:
+        codes, grad = grad, None
+    t0 = time.perf_counter()
     if not composite_mode:
         stages.append(Stage("classify", "skipped", 0.0, f"mode {params.mode} shows the raw scalar"))
         stages.append(Stage("shade", "skipped", 0.0, f"mode {params.mode} is unshaded"))
-        stages.append(Stage("octree", "skipped", 0.0, f"mode {params.mode} visits every sample"))
-        data4 = volume.data[sl][..., None]
+        data4 = scalar
         mode = MODE_CODES[params.mode]
         ert = 1.0
+        if params.mode == "average" or params.octree == "off":
+            why = "average visits every sample" if params.octree != "off" else "octree off"
+            stages.append(Stage("octree", "skipped", 0.0, why))
+        else:
+            tree = octree_stage.minmax(_leaf_stats(volume, scalar, rkey, backend))
+            stages.append(Stage("octree", "ran", _ms(t0), f"{params.mode}: leaps over leaves that cannot change the ray"))
     else:
         tf = resolve_tf(volume, params.tf)
         grey = tf.is_grey
-        if params.classification == "pre":
+        ert = float(params.ert)
+        mode = MODE_OVER_PRE if params.classification == "pre" else MODE_OVER_POST
+        lut, lut_lo, lut_scale = classify_stage.table(volume, tf, step_ratio)
+        stats = None
+        vt = pre_table if (codes is not None or not params.shading) else None
+        if mode == MODE_OVER_PRE and vt is not None:
+            vtab, vbase = vt
+            data4 = scalar
+            stages.append(Stage("classify", "ran", _ms(t0), f"pre-classification, tf {tf.name}: table of "
+                                f"{len(vtab)} values, voxels classified per sample in the warp"))
+            if params.shading:
+                stab = normals_stage.shading_table(light, lighting, backend)
+                stages.append(Stage("shade", "ran", _ms(t0), "per-frame table of the quantised normals; "
+                                    "each corner shaded in the warp"))
+            else:
+                stages.append(Stage("shade", "skipped", 0.0, "shading off"))
+            stats = _leaf_stats(volume, scalar, rkey, backend)
+            tree_src, tkey = data4, ("pre-table", tf.key, float(step_ratio))
+        elif mode == MODE_OVER_PRE:
             classified, cached = classify_stage.classify(volume, tf, step_ratio, backend, None if whole else rkey)
-            stages.append(Stage("classify", "cached" if cached else "ran", clock.lap(), f"pre-classification, tf {tf.name}"))
+            stages.append(Stage("classify", "cached" if cached else "ran", _ms(t0), f"pre-classification, tf {tf.name}"))
+            t0 = time.perf_counter()
             if params.shading:
                 data4 = shade_stage.shade(classified, grad, light, lighting, backend)
-                stages.append(Stage("shade", "ran", clock.lap(), "per voxel, headlight"))
+                stages.append(Stage("shade", "ran", _ms(t0), "per voxel, headlight (exact normals)"))
             else:
                 data4 = classified
                 stages.append(Stage("shade", "skipped", 0.0, "shading off"))
-            mode = MODE_OVER_PRE
             tree_src, tkey = classified, ("classified", tf.key, float(step_ratio))
         else:
-            lut, lut_lo, lut_scale = classify_stage.table(volume, tf, step_ratio)
-            stages.append(Stage("classify", "ran", clock.lap(), f"post-classification table, tf {tf.name}; per sample in the warp"))
-            if params.shading:
+            stages.append(Stage("classify", "ran", _ms(t0), f"post-classification table, tf {tf.name}; per sample in the warp"))
+            t0 = time.perf_counter()
+            if params.shading and codes is None:
                 key = ("scalar+gradient", params.gradient, rkey)
-                data4 = volume.cache.get(key)
-                if data4 is None:
-                    data4 = np.concatenate([volume.data[sl].astype(np.float32)[..., None], grad], axis=-1)
-                    volume.cache.put(key, data4)
-                stages.append(Stage("shade", "ran", clock.lap(), "per sample inside the warp (post-classification)"))
+                data4, _ = _cached(volume, key, lambda: np.concatenate(
+                    [volume.data[sl].astype(np.float32)[..., None], grad], axis=-1))
+                stages.append(Stage("shade", "ran", _ms(t0), "per sample inside the warp (post-classification)"))
+            elif params.shading:
+                data4 = scalar
+                stages.append(Stage("shade", "ran", _ms(t0), "per sample inside the warp (post-classification), "
+                                    "gradients rebuilt from the quantised codes"))
             else:
-                data4 = volume.data[sl][..., None]
+                data4 = scalar
                 stages.append(Stage("shade", "skipped", 0.0, "shading off"))
-            mode = MODE_OVER_POST
+            if data4.shape[3] == 1:
+                stats = _leaf_stats(volume, scalar, rkey, backend)
             tree_src, tkey = data4, ("post", tf.key, float(step_ratio), params.shading, params.gradient)
-        ert = float(params.ert)
-        tree, stage = _octree(volume, params, tree_src, mode == MODE_OVER_PRE, lut, lut_lo, lut_scale, tkey + (rkey,), backend)
-        if tree is not None and mode == MODE_OVER_PRE and params.shading:
-            # The tree is built on the unshaded classification (emptiness does not depend on
-            # the view); its leaf constants are not the shaded colours, so no shortcut.
-            tree = replace(tree, homog=np.zeros_like(tree.homog))
-        clock.lap()
+        tree, stage = _octree(volume, params, tree_src, mode == MODE_OVER_PRE, lut, lut_lo, lut_scale,
+                              tkey + (rkey, backend), backend, vtab, vbase, stats)
+        if tree is not None and params.shading:
+            # emptiness does not depend on the view; a shaded leaf is not constant
+            tree = octree_stage.without_shortcut(tree)
         stages.append(stage)
     return FramePlan(
         geom, mode, FILTERS[params.filter], data4, start, lut, lut_lo, lut_scale,
-        composite_mode and params.classification == "post" and params.shading,
-        light, lighting, ert, grey, tree, stages,
+        composite_mode and params.shading and (params.classification == "post" or stab is not None),
+        light, lighting, ert, grey, tree, stages, vtab, vbase, codes, stab,
     )
 
 
-def _octree(volume, params, src, pre, lut, lut_lo, lut_scale, key, backend):
+def _octree(volume, params, src, pre, lut, lut_lo, lut_scale, key, backend, vtab=None, vbase=0, stats=None):
     if params.octree == "off":
         return None, Stage("octree", "skipped", 0.0, "octree off")
     key = ("octree", params.octree_threshold) + key
@@ -310,7 +371,8 @@ def _octree(volume, params, src, pre, lut, lut_lo, lut_scale, key, backend):
     tree = volume.cache.get(key)
     status = "cached"
     if tree is None:
-        tree = octree_stage.build(src, params.octree_threshold, pre, lut, lut_lo, lut_scale, backend)
+        tree = octree_stage.build(src, params.octree_threshold, pre, lut, lut_lo, lut_scale, backend,
+                                  vtab=vtab, vbase=vbase, stats=stats)
         tree.build_ms = (time.perf_counter() - t0) * 1e3
         volume.cache.put(key, tree)
         status = "ran"
@@ -328,7 +390,7 @@ def render_plan(plan: FramePlan, lo=None, hi=None, backend: str = "numba", windo
         plan.data4, plan.geom, plan.mode, plan.filt, lo=lo, hi=hi, lut=plan.lut, lut_lo=plan.lut_lo,
         lut_scale=plan.lut_scale, shading=plan.shading_in_warp, light=plan.light,
         lighting=plan.lighting, ert=plan.ert, window=window, data_off=plan.data_off, tree=plan.tree,
-        backend=backend,
+        backend=backend, vtab=plan.vtab, vbase=plan.vbase, quant=plan.quant, stab=plan.stab,
     )
 
 

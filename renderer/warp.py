@@ -18,6 +18,7 @@ import numpy as np
 
 from ._kernels import raycast, raycast_ref
 from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
+from . import normals as normals_stage
 from .octree import disabled
 from .view import Geometry
 
@@ -73,13 +74,22 @@ def warp_composite(
     data_off=(0, 0, 0),
     tree=None,
     backend: str = "numba",
+    vtab=None,
+    vbase: int = 0,
+    quant=None,
+    stab=None,
 ) -> Subframe:
     """Warp + composite the owned virtual box [lo, hi) (default: the whole volume).
 
     data4: [nz, ny, nx, C] (C = 4 premultiplied RGBA for pre-classification; 1 scalar or
     4 = scalar + gradient for post-classification and the projection modes), possibly a
     sub-array starting at data index ``data_off`` (x, y, z); ``tree``: an
-    :class:`renderer.octree.Octree` over ``data4`` or None.
+    :class:`renderer.octree.Octree` over ``data4`` or None.  ``vtab`` float32 [V, 4]: the
+    premultiplied classification of integer values ``vbase + i``, for pre-classification of
+    scalar ``data4`` (C = 1) per corner; ``quant`` the :class:`renderer.normals.Quantised`
+    gradients over ``data4`` and ``stab`` float32 [N, 2] this frame's shading table per code
+    (pre-classification; post-classification rebuilds the gradients from ``quant``).  The kernel's parameters are documented in
+    :func:`renderer._kernels.raycast.warp_composite`.
     """
 
     lo = np.zeros(3, np.int64) if lo is None else np.asarray(lo, dtype=np.int64)
@@ -89,7 +99,15 @@ def warp_composite(
     zf = np.empty((rows, cols), dtype=np.int32)
     counts = np.zeros((rows, 3), dtype=np.int64)
     use_tree = tree is not None
-    t = tree if use_tree else disabled(data4.shape[3])
+    t = tree if use_tree else disabled()
+    vtab = np.zeros((0, 4), np.float32) if vtab is None else vtab
+    codes = np.zeros((1, 1, 1), np.uint16) if quant is None else quant.codes
+    mags = np.zeros((1, 1, 1), np.uint8) if quant is None else quant.mags
+    stab = np.zeros((0, 2), np.float32) if stab is None else stab
+    if quant is not None and shading and mode == raycast.MODE_OVER_POST:
+        ntab, mtab = normals_stage.direction_table(), quant.length_table()
+    else:
+        ntab, mtab = np.zeros((0, 3), np.float32), np.zeros(256, np.float32)
     if lut is None:
         lut = np.zeros((2, 4), dtype=np.float32)
     light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
@@ -99,9 +117,9 @@ def warp_composite(
         kern(
             data4, np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
             geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
-            int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), bool(shading), light,
-            float(ka), float(kd), float(ks), float(sh), float(ert),
-            use_tree, t.empty, t.offsets, t.dims, int(t.leaf_size), t.homog, t.hconst,
+            int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase),
+            codes, mags, ntab, mtab, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
+            use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.pyr_empty, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts,
         )
     return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .raycast import lut_lookup, shade_factor
+from .shading import lut_lookup, shade_factor
 
 
 @njit(parallel=True, cache=True)

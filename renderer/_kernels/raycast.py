@@ -7,16 +7,37 @@ object voxel owns each screen voxel, and only if that voxel lies in the owned bo
 composites front to back.  That is the paper's push ("object voxel p sends to Perm(p)")
 read backwards: both assign exactly one screen voxel to each object voxel.
 
-The plain-numpy twin is :mod:`renderer._kernels.raycast_ref` (one z-slice at a time); the
-tests hold the two to 1e-5.
+Where the ownership test is not needed.  The permutation moves no voxel farther than the
+view's displacement bound from the exact rotation (``renderer.view``), and ``margin`` is
+that bound rounded up with at least 1/4 voxel to spare.  So a screen voxel whose exact
+virtual point lies at least ``margin`` inside the owned box in every coordinate is owned
+for certain; only the first and last few voxels of each ray run the two un-shears.
 
-Modes (``MODE_*``) and the accumulator channels of ``out[row, col, :]``:
-  OVER_PRE   data = premultiplied (r, g, b, a) per voxel -> out = (R, G, B, A) premultiplied
-  OVER_POST  data = scalar [, gx, gy, gz] -> LUT (+ shading) per sample -> out as above
-  MIP/MINIP  data = scalar -> out[0] = max/min, out[1] = sample count
+Empty space, per ray.  With ``use_tree`` the ray is cut into runs of one octree leaf (edge
+``1 << leaf_shift`` data voxels; a leaf's statistics cover every voxel that a sample inside
+it reads).  The leaf of a run's first sample is found exactly as for a single sample; if the
+leaf can be skipped (empty, or for MIP / MinIP a maximum (minimum) that cannot change the
+ray's running value) the ray climbs to the largest such node of the pyramid and leaps to
+where it leaves it; otherwise it samples to the leaf's exit.  A run ends 1e-7 of a step
+before the exit, so a sample on a face is re-tested on its own.  Homogeneous leaves yield
+their constant.
+
+Data and modes (``MODE_*``); the accumulator channels of ``out[row, col, :]``:
+  OVER_PRE   data [.., 4] premultiplied (r, g, b, a) per voxel, or data [.., 1] integer
+             scalars classified per corner through ``vtab`` (premultiplied float32 [V, 4]
+             of value ``vbase + i``; with ``shading``, each corner is shaded through the
+             per-frame table ``stab[code]`` = (ambient + diffuse, specular) of its
+             quantised normal ``normals[z, y, x]``) -> out = (R, G, B, A) premultiplied
+  OVER_POST  data = scalar [, gx, gy, gz] -> LUT (+ shading) per sample -> out as above;
+             with ``shading`` and ``ntab`` given, data is the scalar only and the gradient
+             is interpolated from the corners' quantised gradients, -ntab[code] * mtab[mag]
+  MIP/MINIP  data = scalar -> out[0] = max/min, out[1] > 0 where the ray owns a voxel
   AVERAGE    data = scalar -> out[0] = sum, out[1] = sample count
 ``zfirst[row, col]`` is the first owned screen z of the ray (ZNONE if none), used to merge
 partial images in depth order.
+
+The plain-numpy twin is :mod:`renderer._kernels.raycast_ref` (one z-slice at a time, no
+clipping, no skipping); the tests hold the two to 1e-6.
 """
 
 from __future__ import annotations
@@ -25,6 +46,8 @@ import math
 
 import numpy as np
 from numba import njit, prange
+
+from .shading import lut_lookup, shade_factor
 
 MODE_OVER_PRE = 0
 MODE_OVER_POST = 1
@@ -36,6 +59,13 @@ FILTER_ZOH = 0
 FILTER_TRILINEAR = 1
 
 ZNONE = np.int32(2**31 - 1)
+
+#: Leaf flags of ``leaf_flag`` (uint8 [nbz, nby, nbx]).
+LEAF_SAMPLE = 0
+LEAF_EMPTY = 1
+LEAF_HOMOGENEOUS = 2
+
+_RUN_EPS = 1e-7  # a run ends this far (in screen steps) before the ray leaves its leaf
 
 
 @njit(inline="always")
@@ -53,20 +83,6 @@ def _unshear(pu, pv, a, b, flip):
     if flip:
         return -pu, -pv
     return pu, pv
-
-
-@njit(inline="always")
-def unpermute_point(table, o_s, o, sx, sy, sz):
-    """Inverse permutation of one screen voxel -> integer virtual object voxel (x, y, z).
-
-    The forward map is Rx then Ry then Rz on the planes (y, z), (z, x), (x, y); the inverse
-    undoes z, then y, then x.  (The kernel inlines the same steps with the z-step hoisted
-    out of the ray loop: it only involves screen x and y.)
-    """
-    x, y = _unshear(sx - o_s[0], sy - o_s[1], table[2, 3], table[2, 4], table[2, 2] != 0.0)
-    z, x = _unshear(sz - o_s[2], x, table[1, 3], table[1, 4], table[1, 2] != 0.0)
-    y, z = _unshear(y, z, table[0, 3], table[0, 4], table[0, 2] != 0.0)
-    return x + o[0], y + o[1], z + o[2]
 
 
 @njit(inline="always")
@@ -92,18 +108,62 @@ def _nearest(x, n):
 
 
 @njit(inline="always")
-def sample(data, px, py, pz, filt, ch, buf, alpha_first):
-    """Sample ``ch`` (1 or 4) channels of data[z, y, x, :] at data index (px, py, pz).
+def _tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, w11):
+    """Trilinear blend of the 8 corners d[z y x] (this exact order of operations is shared
+    by every sampling path, so they agree bit for bit)."""
+    return (d000 * gx + d001 * fx) * w00 + (d010 * gx + d011 * fx) * w01 + (d100 * gx + d101 * fx) * w10 + (
+        d110 * gx + d111 * fx
+    ) * w11
 
-    ``alpha_first`` (premultiplied RGBA data): channel 3 is sampled first and, where it is
-    0, the colours are not read: non-negative weights make them exactly 0 too.
+
+@njit(inline="always")
+def _shaded(vtab, stab, normals, k, z, y, x, c):
+    """Channel c of the shaded premultiplied colour of voxel (z, y, x) whose value row is k."""
+    a = np.float64(vtab[k, 3])
+    if c == 3:
+        return a
+    n = normals[z, y, x]
+    v = np.float64(vtab[k, c]) * np.float64(stab[n, 0]) + a * np.float64(stab[n, 1])
+    return v if v < a else a
+
+
+@njit(inline="always")
+def _corner(data, vtab, vbase, stab, normals, shade_corners, z, y, x, c):
+    """Channel c of the classified (and, if asked, shaded) voxel (z, y, x) of scalar data."""
+    k = int(data[z, y, x, 0]) - vbase
+    if shade_corners:
+        return _shaded(vtab, stab, normals, k, z, y, x, c)
+    return vtab[k, c]
+
+
+@njit(inline="always")
+def sample(data, px, py, pz, filt, ch, buf, alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
+           table_mode, shade_corners):
+    """Sample data[z, y, x, :] at data index (px, py, pz) into ``buf``.
+
+    ``table_mode`` 0: ``ch`` (1 or 4) channels as stored; 1: the 4 premultiplied channels of
+    integer scalars classified per corner through ``vtab`` (shaded per corner if
+    ``shade_corners``); 2: the scalar in buf[0] and, in buf[1:4], the interpolated gradient
+    of the corners' quantised gradients (direction ``ntab[normals]``, length ``mtab[gmag]``).
+    ``alpha_first`` (premultiplied RGBA): alpha is sampled first and, where it is 0, the
+    colours are not read: non-negative weights make them exactly 0 too.
     """
     nz, ny, nx = data.shape[0], data.shape[1], data.shape[2]
     if filt == FILTER_ZOH:
         ix = _nearest(px, nx)
         iy = _nearest(py, ny)
         iz = _nearest(pz, nz)
+        if table_mode == 1:
+            for c in range(4):
+                buf[c] = _corner(data, vtab, vbase, stab, normals, shade_corners, iz, iy, ix, c)
+            return
         buf[0] = data[iz, iy, ix, 0]
+        if table_mode == 2:
+            n = normals[iz, iy, ix]
+            m = np.float64(mtab[gmag[iz, iy, ix]])
+            for c in range(3):
+                buf[1 + c] = ntab[n, c] * m
+            return
         if ch == 4:
             buf[1] = data[iz, iy, ix, 1]
             buf[2] = data[iz, iy, ix, 2]
@@ -117,20 +177,63 @@ def sample(data, px, py, pz, filt, ch, buf, alpha_first):
     w01 = fy * (1.0 - fz)
     w10 = (1.0 - fy) * fz
     w11 = fy * fz
-    if ch == 1:
-        buf[0] = (
-            (data[z0, y0, x0, 0] * gx + data[z0, y0, x1, 0] * fx) * w00
-            + (data[z0, y1, x0, 0] * gx + data[z0, y1, x1, 0] * fx) * w01
-            + (data[z1, y0, x0, 0] * gx + data[z1, y0, x1, 0] * fx) * w10
-            + (data[z1, y1, x0, 0] * gx + data[z1, y1, x1, 0] * fx) * w11
+    if table_mode == 1:
+        k000 = int(data[z0, y0, x0, 0]) - vbase
+        k001 = int(data[z0, y0, x1, 0]) - vbase
+        k010 = int(data[z0, y1, x0, 0]) - vbase
+        k011 = int(data[z0, y1, x1, 0]) - vbase
+        k100 = int(data[z1, y0, x0, 0]) - vbase
+        k101 = int(data[z1, y0, x1, 0]) - vbase
+        k110 = int(data[z1, y1, x0, 0]) - vbase
+        k111 = int(data[z1, y1, x1, 0]) - vbase
+        buf[3] = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
+                      vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
+        if buf[3] <= 0.0:
+            buf[0] = 0.0
+            buf[1] = 0.0
+            buf[2] = 0.0
+            return
+        if shade_corners:
+            for c in range(3):
+                buf[c] = _tri(
+                    _shaded(vtab, stab, normals, k000, z0, y0, x0, c), _shaded(vtab, stab, normals, k001, z0, y0, x1, c),
+                    _shaded(vtab, stab, normals, k010, z0, y1, x0, c), _shaded(vtab, stab, normals, k011, z0, y1, x1, c),
+                    _shaded(vtab, stab, normals, k100, z1, y0, x0, c), _shaded(vtab, stab, normals, k101, z1, y0, x1, c),
+                    _shaded(vtab, stab, normals, k110, z1, y1, x0, c), _shaded(vtab, stab, normals, k111, z1, y1, x1, c),
+                    gx, fx, w00, w01, w10, w11,
+                )
+            return
+        for c in range(3):
+            buf[c] = _tri(vtab[k000, c], vtab[k001, c], vtab[k010, c], vtab[k011, c],
+                          vtab[k100, c], vtab[k101, c], vtab[k110, c], vtab[k111, c], gx, fx, w00, w01, w10, w11)
+        return
+    if ch == 1 or table_mode == 2:
+        buf[0] = _tri(
+            data[z0, y0, x0, 0], data[z0, y0, x1, 0], data[z0, y1, x0, 0], data[z0, y1, x1, 0],
+            data[z1, y0, x0, 0], data[z1, y0, x1, 0], data[z1, y1, x0, 0], data[z1, y1, x1, 0],
+            gx, fx, w00, w01, w10, w11,
         )
+        if table_mode == 2:
+            n000, m000 = normals[z0, y0, x0], np.float64(mtab[gmag[z0, y0, x0]])
+            n001, m001 = normals[z0, y0, x1], np.float64(mtab[gmag[z0, y0, x1]])
+            n010, m010 = normals[z0, y1, x0], np.float64(mtab[gmag[z0, y1, x0]])
+            n011, m011 = normals[z0, y1, x1], np.float64(mtab[gmag[z0, y1, x1]])
+            n100, m100 = normals[z1, y0, x0], np.float64(mtab[gmag[z1, y0, x0]])
+            n101, m101 = normals[z1, y0, x1], np.float64(mtab[gmag[z1, y0, x1]])
+            n110, m110 = normals[z1, y1, x0], np.float64(mtab[gmag[z1, y1, x0]])
+            n111, m111 = normals[z1, y1, x1], np.float64(mtab[gmag[z1, y1, x1]])
+            for c in range(3):
+                buf[1 + c] = _tri(
+                    ntab[n000, c] * m000, ntab[n001, c] * m001, ntab[n010, c] * m010, ntab[n011, c] * m011,
+                    ntab[n100, c] * m100, ntab[n101, c] * m101, ntab[n110, c] * m110, ntab[n111, c] * m111,
+                    gx, fx, w00, w01, w10, w11,
+                )
         return
     if alpha_first:
-        buf[3] = (
-            (data[z0, y0, x0, 3] * gx + data[z0, y0, x1, 3] * fx) * w00
-            + (data[z0, y1, x0, 3] * gx + data[z0, y1, x1, 3] * fx) * w01
-            + (data[z1, y0, x0, 3] * gx + data[z1, y0, x1, 3] * fx) * w10
-            + (data[z1, y1, x0, 3] * gx + data[z1, y1, x1, 3] * fx) * w11
+        buf[3] = _tri(
+            data[z0, y0, x0, 3], data[z0, y0, x1, 3], data[z0, y1, x0, 3], data[z0, y1, x1, 3],
+            data[z1, y0, x0, 3], data[z1, y0, x1, 3], data[z1, y1, x0, 3], data[z1, y1, x1, 3],
+            gx, fx, w00, w01, w10, w11,
         )
         if buf[3] <= 0.0:
             buf[0] = 0.0
@@ -141,46 +244,11 @@ def sample(data, px, py, pz, filt, ch, buf, alpha_first):
     else:
         last = 4
     for c in range(last):
-        buf[c] = (
-            (data[z0, y0, x0, c] * gx + data[z0, y0, x1, c] * fx) * w00
-            + (data[z0, y1, x0, c] * gx + data[z0, y1, x1, c] * fx) * w01
-            + (data[z1, y0, x0, c] * gx + data[z1, y0, x1, c] * fx) * w10
-            + (data[z1, y1, x0, c] * gx + data[z1, y1, x1, c] * fx) * w11
+        buf[c] = _tri(
+            data[z0, y0, x0, c], data[z0, y0, x1, c], data[z0, y1, x0, c], data[z0, y1, x1, c],
+            data[z1, y0, x0, c], data[z1, y0, x1, c], data[z1, y1, x0, c], data[z1, y1, x1, c],
+            gx, fx, w00, w01, w10, w11,
         )
-
-
-@njit(inline="always")
-def lut_lookup(lut, lut_lo, lut_scale, v, rgba):
-    """Piecewise-linear table lookup: lut[K, 4] holds (r, g, b, a) at K equally spaced values."""
-    k = lut.shape[0]
-    t = (v - lut_lo) * lut_scale
-    if not (t > 0.0):  # also catches NaN
-        t = 0.0
-    if t > k - 1:
-        t = k - 1.0
-    i = int(t)
-    if i >= k - 1:
-        i = k - 2 if k > 1 else 0
-    f = t - i
-    j = i + 1 if k > 1 else 0
-    for c in range(4):
-        rgba[c] = lut[i, c] * (1.0 - f) + lut[j, c] * f
-
-
-@njit(inline="always")
-def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
-    """Blinn-Phong headlight (two-sided): returns (diffuse+ambient factor, specular)."""
-    g2 = gx * gx + gy * gy + gz * gz
-    if g2 < 1e-20:
-        return ka + kd, 0.0
-    inv = 1.0 / math.sqrt(g2)
-    ndl = -(gx * lx + gy * ly + gz * lz) * inv  # N = -grad / |grad|
-    if ndl < 0.0:
-        ndl = -ndl
-    spec = 0.0
-    if ks > 0.0:
-        spec = ks * ndl**shininess
-    return ka + kd * ndl, spec
 
 
 @njit(inline="always")
@@ -195,88 +263,147 @@ def _leaf(p, n, shift, nb):
 
 
 @njit(inline="always")
-def _exit_t(p0, dp, b, bsize, nb):
-    """Ray parameter where p0 + t dp leaves the node b (of edge bsize) along one axis.
+def _exit_t(p0, idp, b, bsize, nb):
+    """Ray parameter where p0 + t dp leaves the node b (of edge bsize) along one axis;
+    ``idp`` = 1 / dp, or 0 where the ray runs parallel to the axis' faces.
 
     The first node extends to -inf and the last to +inf, as clamping maps those points in.
     """
-    if dp > 1e-12:
+    if idp > 0.0:
         if b >= nb - 1:
             return np.inf
-        return ((b + 1) * bsize - p0) / dp
-    if dp < -1e-12:
+        return ((b + 1) * bsize - p0) * idp
+    if idp < 0.0:
         if b <= 0:
             return np.inf
-        return (b * bsize - p0) / dp
+        return (b * bsize - p0) * idp
     return np.inf
+
+
+@njit(inline="always")
+def _inverse(d):
+    return 1.0 / d if abs(d) > 1e-12 else 0.0
+
+
+@njit(inline="always")
+def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
+    """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
+    lies in the box [blo, bhi] (slab method); empty when zs > ze."""
+    if blo0 > bhi0 or blo1 > bhi1 or blo2 > bhi2:
+        return 1, 0
+    for i in range(3):
+        q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
+        d = virt_affine[i, 2]
+        blo = blo0 if i == 0 else (blo1 if i == 1 else blo2)
+        bhi = bhi0 if i == 0 else (bhi1 if i == 1 else bhi2)
+        if abs(d) < 1e-12:
+            if q0 < blo or q0 > bhi:
+                tmin = 1.0
+                tmax = 0.0
+        else:
+            t1 = (blo - q0) / d
+            t2 = (bhi - q0) / d
+            if t1 > t2:
+                t1, t2 = t2, t1
+            if t1 > tmin:
+                tmin = t1
+            if t2 < tmax:
+                tmax = t2
+    if not (tmin <= tmax):
+        return 1, 0
+    return int(math.ceil(tmin)), int(math.floor(tmax))
 
 
 @njit(parallel=True, cache=True)
 def warp_composite(
-    data,
-    data_off,
-    table,
-    o,
-    o_s,
-    inv_affine,
-    virt_affine,
-    lo,
-    hi,
-    margin,
-    ns_z,
-    filt,
-    mode,
-    lut,
-    lut_lo,
-    lut_scale,
-    shading,
-    light,
-    ka,
-    kd,
-    ks,
-    shininess,
-    ert,
-    use_tree,
-    tree_empty,
-    tree_off,
-    tree_dims,
-    leaf_size,
-    homog,
-    hconst,
-    row0,
-    col0,
-    out,
-    zfirst,
-    counts,
+    data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
+    filt, mode, lut, lut_lo, lut_scale, vtab, vbase, normals, gmag, ntab, mtab, stab,
+    shading, light, ka, kd, ks, shininess, ert,
+    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, pyr_empty, pyr_min, pyr_max,
+    row0, col0, out, zfirst, counts,
 ):
     """Render the rays of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
     y = row0 + r); see the module docstring.
 
-    ``data`` may be a sub-array of the volume starting at data index ``data_off`` (x, y, z);
-    it must cover every reconstruction point of the owned box (renderer.bricks ensures it).
-    Octree (``use_tree``): level l has dims ``tree_dims[l]`` (z, y, x) and flags
-    ``tree_empty[tree_off[l]:]`` in C order, node edge ``leaf_size << l`` voxels of ``data`` (a power of two);
-    a sample whose leaf is empty is skipped and the ray leaps to the exit of the largest
-    empty node around it; a homogeneous leaf (``homog``) yields its constant ``hconst``.
-    counts[row] += (samples taken, screen voxels visited, screen voxels leapt over).
+    Parameters
+    ----------
+    data : [nz, ny, nx, C] array (any real dtype; integer for ``vtab``)
+        The (sub)volume read, starting at data index ``data_off`` (x, y, z) float64 [3]; it
+        must cover every reconstruction point of the owned box (renderer.bricks ensures it).
+    table : float64 [3, 5]
+        Shear table of the view, rows (u, v, flip, a, b) per axis rotation x, y, z.
+    o, o_s : float64 [3]
+        Integer origins of the virtual grid and of the screen.
+    inv_affine, virt_affine : float64 [3, 4]
+        Screen point -> data index (relative to o_s) and -> virtual point.
+    lo, hi : int64 [3]
+        The owned virtual box [lo, hi) (x, y, z).
+    margin : float
+        This view's displacement bound rounded up (voxels).
+    ns_z : int
+        Screen depth: rays run over sz in [0, ns_z).
+    filt, mode : int
+        ``FILTER_*`` and ``MODE_*``.
+    lut, lut_lo, lut_scale : float32 [K, 4], float, float
+        Post-classification table (value v at index (v - lut_lo) * lut_scale).
+    vtab, vbase : float32 [V, 4], int
+        Per-value premultiplied classification for pre-classification of integer scalars
+        (``data`` with C = 1); V = 0 otherwise.
+    normals, gmag : uint16 [nz, ny, nx], uint8 [nz, ny, nx]
+        Quantised gradient per voxel of ``data``: direction code and log-scale length code.
+    ntab, mtab : float32 [N, 3], float32 [256]
+        Gradient direction per code (the negated unit normal) and length per length code;
+        N = 0 unless post-classified shading uses them.
+    stab : float32 [N, 2]
+        This frame's shading table per direction code (pre-classified shading per corner);
+        N = 0 unless used.
+    shading : bool
+        Shade (post: per sample; pre with ``vtab``: per corner through ``stab``).
+    light : float64 [3]; ka, kd, ks, shininess : float
+        Headlight direction (object x, y, z) and Blinn-Phong coefficients.
+    ert : float
+        Early ray termination opacity (1 = off).
+    use_tree, leaf_shift : bool, int
+        Per-ray empty-space skipping over leaves of edge ``1 << leaf_shift``.
+    leaf_flag : uint8 [nbz, nby, nbx]
+        ``LEAF_SAMPLE`` / ``LEAF_EMPTY`` / ``LEAF_HOMOGENEOUS`` per leaf (composite modes).
+    hconst : float32 [nbz, nby, nbx, 4]
+        A homogeneous leaf's sample (the first ``C`` channels, or the 4 classified ones).
+    pyr_off, pyr_dims : int64 [L], int64 [L, 3]
+        Node pyramid over the leaves: level l (edge ``2**l`` leaves) has dims
+        ``pyr_dims[l]`` (z, y, x) and starts at ``pyr_off[l]`` in the flat arrays below.
+    pyr_empty : uint8 [sum of level sizes]
+        1 where every leaf of the node is empty (composite modes).
+    pyr_min, pyr_max : float64 [sum of level sizes]
+        Scalar range per node, for the MIP / MinIP leaps.
+    row0, col0 : int
+        Screen origin of the window.
+    out : float32 [rows, cols, 4]; zfirst : int32 [rows, cols]; counts : int64 [rows, 3]
+        Accumulators, first owned z, and per row (samples taken, screen voxels visited,
+        screen voxels leapt over).
     """
     rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
     nzd, nyd, nxd = data.shape[0], data.shape[1], data.shape[2]
-    d0 = virt_affine[0, 2]
-    d1 = virt_affine[1, 2]
-    d2 = virt_affine[2, 2]
     ax, bx, fx = table[0, 3], table[0, 4], table[0, 2] != 0.0
     ay, by, fy = table[1, 3], table[1, 4], table[1, 2] != 0.0
     az, bz, fz = table[2, 3], table[2, 4], table[2, 2] != 0.0
-    pre = mode == MODE_OVER_PRE
+    table_mode = 0
+    if mode == MODE_OVER_PRE and ch == 1:
+        table_mode = 1
+    elif mode == MODE_OVER_POST and shading and ntab.shape[0] > 0:
+        table_mode = 2
+    shade_corners = table_mode == 1 and shading
+    alpha_first = mode == MODE_OVER_PRE
+    composite = mode == MODE_OVER_PRE or mode == MODE_OVER_POST
     lo0, lo1, lo2 = lo[0] - o[0], lo[1] - o[1], lo[2] - o[2]  # owned box about the origin
     hi0, hi1, hi2 = hi[0] - o[0], hi[1] - o[1], hi[2] - o[2]
     dpx, dpy, dpz = inv_affine[0, 2], inv_affine[1, 2], inv_affine[2, 2]
-    nlev = tree_dims.shape[0]
-    leaf_shift = 0
-    while (1 << leaf_shift) < leaf_size:
-        leaf_shift += 1
+    nbz, nby, nbx = leaf_flag.shape[0], leaf_flag.shape[1], leaf_flag.shape[2]
+    bsize = 1 << leaf_shift
+    nlev = pyr_dims.shape[0]
+    idpx, idpy, idpz = _inverse(inv_affine[0, 2]), _inverse(inv_affine[1, 2]), _inverse(inv_affine[2, 2])
+    zmax = ns_z - 1.0
     for r in prange(rows):
         sy = row0 + r
         buf = np.zeros(4, dtype=np.float64)
@@ -286,29 +413,12 @@ def warp_composite(
         n_leap = 0
         for c in range(cols):
             sx = col0 + c
-            # Clip the ray to the owned virtual box grown by the margin (slab method).
-            tmin = 0.0
-            tmax = ns_z - 1.0
-            for i in range(3):
-                q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
-                d = d0 if i == 0 else (d1 if i == 1 else d2)
-                blo = lo[i] - margin
-                bhi = hi[i] - 1 + margin
-                if abs(d) < 1e-12:
-                    if q0 < blo or q0 > bhi:
-                        tmin = 1.0
-                        tmax = 0.0
-                else:
-                    t1 = (blo - q0) / d
-                    t2 = (bhi - q0) / d
-                    if t1 > t2:
-                        t1, t2 = t2, t1
-                    if t1 > tmin:
-                        tmin = t1
-                    if t2 < tmax:
-                        tmax = t2
-            z_start = int(math.ceil(tmin))
-            z_end = int(math.floor(tmax))
+            # the ray's screen z-range where it can own voxels (box grown by the margin) ...
+            z_start, z_end = _clip(virt_affine, sx, sy, lo[0] - margin, lo[1] - margin, lo[2] - margin,
+                                   hi[0] - 1 + margin, hi[1] - 1 + margin, hi[2] - 1 + margin, 0.0, zmax)
+            # ... and where it owns every voxel (box shrunk by the margin): no test there
+            zi0, zi1 = _clip(virt_affine, sx, sy, lo[0] + margin, lo[1] + margin, lo[2] + margin,
+                             hi[0] - 1 - margin, hi[1] - 1 - margin, hi[2] - 1 - margin, 0.0, zmax)
             acc0 = 0.0
             acc1 = 0.0
             acc2 = 0.0
@@ -320,109 +430,123 @@ def warp_composite(
             zf = ZNONE
             # inverse permutation, z-rotation step: depends on screen x, y only
             ux, uy = _unshear(sx - o_s[0], sy - o_s[1], az, bz, fz)
-            # reconstruction point at sz = 0, in the coordinates of ``data``
+            # reconstruction point at sz = o_s[2], in the coordinates of ``data``
             # (affine relative to the integer screen origin o_s; see renderer.view.Geometry)
             rx_ = sx - o_s[0]
             ry_ = sy - o_s[1]
             px0 = inv_affine[0, 0] * rx_ + inv_affine[0, 1] * ry_ + (inv_affine[0, 3] - data_off[0])
             py0 = inv_affine[1, 0] * rx_ + inv_affine[1, 1] * ry_ + (inv_affine[1, 3] - data_off[1])
             pz0 = inv_affine[2, 0] * rx_ + inv_affine[2, 1] * ry_ + (inv_affine[2, 3] - data_off[2])
+            done = False
             sz = z_start
-            while sz <= z_end:
-                rz_ = sz - o_s[2]
-                px = px0 + dpx * rz_
-                py = py0 + dpy * rz_
-                pz = pz0 + dpz * rz_
+            while sz <= z_end and not done:
+                last = z_end
                 homogeneous = False
+                bxl = 0
+                byl = 0
+                bzl = 0
                 if use_tree:
-                    bxl = _leaf(px, nxd, leaf_shift, tree_dims[0, 2])
-                    byl = _leaf(py, nyd, leaf_shift, tree_dims[0, 1])
-                    bzl = _leaf(pz, nzd, leaf_shift, tree_dims[0, 0])
-                    if tree_empty[(bzl * tree_dims[0, 1] + byl) * tree_dims[0, 2] + bxl]:
-                        # climb to the largest empty node, then leap to where the ray leaves it
-                        lev = 0
-                        while lev + 1 < nlev:
-                            l1 = lev + 1
-                            k = tree_off[l1] + ((bzl >> l1) * tree_dims[l1, 1] + (byl >> l1)) * tree_dims[l1, 2] + (bxl >> l1)
-                            if not tree_empty[k]:
-                                break
-                            lev = l1
-                        edge = leaf_size << lev
-                        # exit parameter in units of sz - o_s[2], then back to sz
-                        t = _exit_t(px0, dpx, bxl >> lev, edge, tree_dims[lev, 2])
-                        t = min(t, _exit_t(py0, dpy, byl >> lev, edge, tree_dims[lev, 1]))
-                        t = min(t, _exit_t(pz0, dpz, bzl >> lev, edge, tree_dims[lev, 0])) + o_s[2]
-                        nxt = sz + 1
-                        if t < z_end + 1.0:
-                            ft = int(math.floor(t))
-                            if ft > nxt:
-                                nxt = ft
+                    rz_ = sz - o_s[2]
+                    bxl = _leaf(px0 + dpx * rz_, nxd, leaf_shift, nbx)
+                    byl = _leaf(py0 + dpy * rz_, nyd, leaf_shift, nby)
+                    bzl = _leaf(pz0 + dpz * rz_, nzd, leaf_shift, nbz)
+                    lev = -1  # the largest node around the leaf that the ray can leap over
+                    while lev + 1 < nlev:
+                        l1 = lev + 1
+                        k = pyr_off[l1] + ((bzl >> l1) * pyr_dims[l1, 1] + (byl >> l1)) * pyr_dims[l1, 2] + (bxl >> l1)
+                        if composite:
+                            leap = pyr_empty[k] != 0
+                        elif mode == MODE_MIP:
+                            leap = pyr_max[k] <= acc0
                         else:
-                            nxt = z_end + 1
+                            leap = pyr_min[k] >= acc0
+                        if not leap:
+                            break
+                        lev = l1
+                    node = lev if lev >= 0 else 0
+                    edge = bsize << node
+                    t = _exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
+                    t = min(t, _exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
+                    t = min(t, _exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0])) + o_s[2]
+                    if t - _RUN_EPS < z_end + 1.0:
+                        last = int(math.ceil(t - _RUN_EPS)) - 1
+                        if last < sz:
+                            last = sz
+                    if lev >= 0:
                         n_visit += 1
-                        n_leap += nxt - sz
-                        sz = nxt
+                        n_leap += last - sz
+                        sz = last + 1
                         continue
-                    homogeneous = homog[bzl, byl, bxl] != 0
-                n_visit += 1
-                qz, qx = _unshear(sz - o_s[2], ux, ay, by, fy)
-                if qx < lo0 or qx >= hi0:
-                    sz += 1
-                    continue
-                qy, qz = _unshear(uy, qz, ax, bx, fx)
-                if qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2:
-                    sz += 1
-                    continue
-                n_owned += 1
-                if zf == ZNONE:
-                    zf = sz
-                if homogeneous:
-                    for k in range(ch):
-                        buf[k] = hconst[bzl, byl, bxl, k]
-                else:
-                    sample(data, px, py, pz, filt, ch, buf, pre)
-                sz += 1
-                if mode == MODE_OVER_PRE:
-                    if buf[3] <= 0.0:
-                        continue
-                    t = 1.0 - acc3
-                    acc0 += t * buf[0]
-                    acc1 += t * buf[1]
-                    acc2 += t * buf[2]
-                    acc3 += t * buf[3]
-                    if acc3 >= ert:
-                        break
-                elif mode == MODE_OVER_POST:
-                    lut_lookup(lut, lut_lo, lut_scale, buf[0], rgba)
-                    a = rgba[3]
-                    if a <= 0.0:
-                        continue
-                    cr = rgba[0]
-                    cg = rgba[1]
-                    cb = rgba[2]
-                    if shading:
-                        f, spec = shade_factor(buf[1], buf[2], buf[3], light[0], light[1], light[2], ka, kd, ks, shininess)
-                        cr = min(cr * f + spec, 1.0)
-                        cg = min(cg * f + spec, 1.0)
-                        cb = min(cb * f + spec, 1.0)
-                    t = (1.0 - acc3) * a
-                    acc0 += t * cr
-                    acc1 += t * cg
-                    acc2 += t * cb
-                    acc3 += t
-                    if acc3 >= ert:
-                        break
-                elif mode == MODE_MIP:
-                    if buf[0] > acc0:
-                        acc0 = buf[0]
-                    acc1 += 1.0
-                elif mode == MODE_MINIP:
-                    if buf[0] < acc0:
-                        acc0 = buf[0]
-                    acc1 += 1.0
-                else:
-                    acc0 += buf[0]
-                    acc1 += 1.0
+                    if composite:
+                        homogeneous = leaf_flag[bzl, byl, bxl] == LEAF_HOMOGENEOUS
+                for s in range(sz, last + 1):
+                    n_visit += 1
+                    if s < zi0 or s > zi1:
+                        qz, qx = _unshear(s - o_s[2], ux, ay, by, fy)
+                        if qx < lo0 or qx >= hi0:
+                            continue
+                        qy, qz = _unshear(uy, qz, ax, bx, fx)
+                        if qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2:
+                            continue
+                    n_owned += 1
+                    if zf == ZNONE:
+                        zf = s
+                    if homogeneous:
+                        for k in range(4):
+                            buf[k] = hconst[bzl, byl, bxl, k]
+                    else:
+                        rz_ = s - o_s[2]
+                        sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch, buf, alpha_first,
+                               vtab, vbase, stab, normals, gmag, ntab, mtab, table_mode, shade_corners)
+                    if mode == MODE_OVER_PRE:
+                        if buf[3] <= 0.0:
+                            continue
+                        t = 1.0 - acc3
+                        acc0 += t * buf[0]
+                        acc1 += t * buf[1]
+                        acc2 += t * buf[2]
+                        acc3 += t * buf[3]
+                        if acc3 >= ert:
+                            done = True
+                            break
+                    elif mode == MODE_OVER_POST:
+                        lut_lookup(lut, lut_lo, lut_scale, buf[0], rgba)
+                        a = rgba[3]
+                        if a <= 0.0:
+                            continue
+                        cr = rgba[0]
+                        cg = rgba[1]
+                        cb = rgba[2]
+                        if shading:
+                            f, spec = shade_factor(buf[1], buf[2], buf[3], light[0], light[1], light[2],
+                                                   ka, kd, ks, shininess)
+                            cr = min(cr * f + spec, 1.0)
+                            cg = min(cg * f + spec, 1.0)
+                            cb = min(cb * f + spec, 1.0)
+                        t = (1.0 - acc3) * a
+                        acc0 += t * cr
+                        acc1 += t * cg
+                        acc2 += t * cb
+                        acc3 += t
+                        if acc3 >= ert:
+                            done = True
+                            break
+                    elif mode == MODE_MIP:
+                        if buf[0] > acc0:
+                            acc0 = buf[0]
+                        acc1 += 1.0
+                        if use_tree and pyr_max[(bzl * nby + byl) * nbx + bxl] <= acc0:
+                            break  # nothing later in this leaf can raise the maximum
+                    elif mode == MODE_MINIP:
+                        if buf[0] < acc0:
+                            acc0 = buf[0]
+                        acc1 += 1.0
+                        if use_tree and pyr_min[(bzl * nby + byl) * nbx + bxl] >= acc0:
+                            break
+                    else:
+                        acc0 += buf[0]
+                        acc1 += 1.0
+                sz = last + 1
             out[r, c, 0] = acc0
             out[r, c, 1] = acc1
             out[r, c, 2] = acc2
@@ -431,3 +555,4 @@ def warp_composite(
         counts[r, 0] += n_owned
         counts[r, 1] += n_visit
         counts[r, 2] += n_leap
+

@@ -196,7 +196,7 @@ def test_multipass_smooth_field_close_to_trilinear():
 
 
 @pytest.mark.nojit
-@pytest.mark.parametrize("kw", [{}, {"classification": "post", "shading": True}, {"mode": "mip"}])
+@pytest.mark.parametrize("kw", [{}, {"classification": "post", "shading": True, "normals": "exact"}, {"mode": "mip"}])
 def test_multipass_image_equals_render_when_axis_aligned(kw):
     """At 90-degree views all shears are integral: the multipass image is the renderer's."""
     vol = Volume(sphere(8)[0])

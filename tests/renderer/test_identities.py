@@ -39,7 +39,8 @@ QUARTERS = [a for a in itertools.product((0, 90, 180, 270, -90, 360), repeat=3)]
 def test_quarter_turns_are_axis_permutations(angles, filt, cls, shading, rng):
     data = rng.uniform(0, 1, (7, 10, 13)).astype(np.float32)
     data[2:5, 3:8, 4:9] += 1.0
-    p = RenderParams(*angles, filter=filt, classification=cls, shading=shading, tf="mri_head")
+    # exact normals: the quantised directions are not symmetric under axis permutations
+    p = RenderParams(*angles, filter=filt, classification=cls, shading=shading, tf="mri_head", normals="exact")
     R = rotation_matrix(*angles)
     rotated = render(Volume(data), p)
     moved = Volume(np.ascontiguousarray(rotate_volume_exactly(data, R)))

@@ -79,9 +79,23 @@ def test_dense_tf_turns_the_octree_off_in_auto_mode():
     assert sparse.info["octree_used"] and "used" in sparse.stage("octree").why
 
 
-def test_mip_never_builds_an_octree():
+@pytest.mark.parametrize("mode", ["mip", "minip"])
+@pytest.mark.parametrize("filt", ["zoh", "trilinear"])
+@pytest.mark.parametrize("angles", [(0, 0, 0), (30, -20, 75), (100, -135, 170)])
+def test_mip_leaps_change_nothing(head, mode, filt, angles):
+    """MIP / MinIP leap over leaves whose scalar max (min) cannot change the ray's running
+    value: the image is the one without leaps, exactly (same samples where it matters)."""
+    p = RenderParams(*angles, mode=mode, filter=filt)
+    off = render(head, p.with_(octree="off"))
+    on = render(head, p)
+    assert on.info["octree_used"] and on.info["leapt"] > 0
+    assert on.samples < off.samples
+    assert np.array_equal(on.image, off.image)
+
+
+def test_average_never_leaps():
     vol = Volume(sphere(16)[0])
-    res = render(vol, RenderParams(mode="mip", octree="on"))
+    res = render(vol, RenderParams(mode="average", octree="on"))
     assert res.stage("octree").status == "skipped" and not res.info["octree_used"]
 
 

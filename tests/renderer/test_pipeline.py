@@ -22,9 +22,12 @@ def statuses(res):
 def test_mip_runs_no_gradient_no_classification(vol):
     res = render(vol, RenderParams(10, 20, 30, mode="mip", shading=True))
     assert statuses(res) == {"gradient": "skipped", "classify": "skipped", "shade": "skipped",
-                             "octree": "skipped", "warp_composite": "ran", "finish": "ran"}
+                             "octree": "ran", "warp_composite": "ran", "finish": "ran"}
+    assert "leaps" in res.stage("octree").why  # the scalar min-max leaves, no classification
     assert "mip" in res.stage("classify").why
-    assert len(vol.cache) == 0  # nothing derived was computed or stored
+    # nothing derived was stored but the TF-independent scalar min-max of the leaves (small)
+    assert [k[0] for k in vol.cache._d] == ["leafstats"]
+    assert vol.cache.nbytes <= 2 * 8 * (vol.data.size / 8**3 + 64)
 
 
 def test_composite_without_shading_computes_no_gradient(vol):

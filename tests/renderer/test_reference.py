@@ -75,6 +75,9 @@ def vols():
 
 
 def _compare(vol: Volume, params: RenderParams):
+    # the reference shades with the exact float gradient; the quantised normals (the
+    # default) are held to the exact path in test_normals.py
+    params = params.with_(normals="exact")
     fast = render(vol, params)
     slow = ref.render_reference(vol, params)
     assert fast.image.shape == slow.image.shape

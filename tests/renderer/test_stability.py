@@ -41,8 +41,11 @@ def test_dtypes_render_the_same(dtype):
     base[5:7, 5:8, 4:9] = 200.0
     if np.dtype(dtype).kind == "i" and np.dtype(dtype).itemsize == 2:
         base = base - 50.0  # exercise negative values for int16
-    ref = render(Volume(base.astype(np.float64)), RenderParams(25, -40, 10, shading=True, tf="mri_head"))
-    res = render(Volume(base.astype(dtype)), RenderParams(25, -40, 10, shading=True, tf="mri_head"))
+    # exact normals: float volumes shade the classified voxels exactly, integer ones would
+    # default to the quantised normals (held to the exact path in test_normals.py)
+    p = RenderParams(25, -40, 10, shading=True, tf="mri_head", normals="exact")
+    ref = render(Volume(base.astype(np.float64)), p)
+    res = render(Volume(base.astype(dtype)), p)
     check_image(res, base.size)
     assert np.abs(res.image - ref.image).max() <= 1e-6
 

@@ -1,0 +1,65 @@
+"""Numba device functions shared by the PPS and warp kernels: table lookup and shading.
+
+The plain-numpy twin is :mod:`renderer._kernels.shading_ref` (vectorised, same order of
+operations).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(inline="always")
+def lut_lookup(lut, lut_lo, lut_scale, v, rgba):
+    """Piecewise-linear table lookup into ``rgba[4]``: ``lut`` float32 [K, 4] holds
+    (r, g, b, a) at K equally spaced values, value v sits at index ``(v - lut_lo) * lut_scale``
+    (clamped to the ends; NaN maps to the first node)."""
+    k = lut.shape[0]
+    t = (v - lut_lo) * lut_scale
+    if not (t > 0.0):  # also catches NaN
+        t = 0.0
+    if t > k - 1:
+        t = k - 1.0
+    i = int(t)
+    if i >= k - 1:
+        i = k - 2 if k > 1 else 0
+    f = t - i
+    j = i + 1 if k > 1 else 0
+    for c in range(4):
+        rgba[c] = lut[i, c] * (1.0 - f) + lut[j, c] * f
+
+
+@njit(inline="always")
+def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
+    """Blinn-Phong headlight, two-sided, for the gradient (gx, gy, gz) and the unit light
+    (lx, ly, lz): returns (ambient + diffuse factor, specular term).  A vanishing gradient
+    (|g|^2 < 1e-20) gets ka + kd and no highlight."""
+    g2 = gx * gx + gy * gy + gz * gz
+    if g2 < 1e-20:
+        return ka + kd, 0.0
+    inv = 1.0 / math.sqrt(g2)
+    ndl = -(gx * lx + gy * ly + gz * lz) * inv  # N = -grad / |grad|
+    if ndl < 0.0:
+        ndl = -ndl
+    spec = 0.0
+    if ks > 0.0:
+        spec = ks * ndl**shininess
+    return ka + kd * ndl, spec
+
+
+@njit(cache=True)
+def value_table(lut, lut_lo, lut_scale, vbase, out):
+    """Premultiplied classification of every integer value: ``out[i]`` float32 [V, 4] is
+    (a r, a g, a b, a) of the table lookup of value ``vbase + i``, rounded to float32 exactly
+    as :func:`renderer._kernels.pps.classify` stores a classified voxel."""
+    rgba = np.zeros(4, dtype=np.float64)
+    for i in range(out.shape[0]):
+        lut_lookup(lut, lut_lo, lut_scale, float(vbase + i), rgba)
+        a = rgba[3]
+        out[i, 0] = a * rgba[0]
+        out[i, 1] = a * rgba[1]
+        out[i, 2] = a * rgba[2]
+        out[i, 3] = a
