@@ -34,7 +34,8 @@ Conversation (web tier -> render server), one request per connection:
   DROP_VOLUME {name}                           -> VOLUME_DROPPED {name} | ERROR
   QUALITY {volume, params}                     -> QUALITY_REPLY {calibration table} | BUSY | ERROR
 The client closing its end while a RENDER is queued means "gone away": the job is dropped.
-A RENDER header may carry ``quality: {budget_ms}`` (quality=auto, see render_server.py).
+A RENDER header may carry ``quality: {budget_ms}`` (quality=auto, see server/calibrations.py).
+Every ERROR / FAIL carries an :class:`ErrorCode`; build them with :func:`error`.
 
 Conversation (render server -> worker), over a socketpair, one job at a time:
   JOB {job: "frame" | "brick" | "calibrate", id, ...}
@@ -90,12 +91,36 @@ class MsgType(enum.IntEnum):
     READY = 19
 
 
+class ErrorCode(str, enum.Enum):
+    """The ``code`` of every ERROR (client) and FAIL (worker) reply; web/errors.py maps each
+    to an HTTP answer."""
+
+    PROTOCOL = "protocol"  # not a frame of this protocol, or an unexpected message
+    VERSION = "version"  # another protocol version
+    UNKNOWN_VOLUME = "unknown_volume"  # [allowed]
+    VOLUME_DELETED = "volume_deleted"  # deleted while the request waited
+    NOT_FOUND = "not_found"  # ADD_VOLUME: nothing stored under the name
+    FORBIDDEN = "forbidden"  # DROP_VOLUME of a built-in or --volume volume
+    ALREADY_EXISTS = "already_exists"
+    BAD_NAME = "bad_name"
+    BAD_VOLUME = "bad_volume"  # the file does not read (the reader's message)
+    READ_ERROR = "read_error"  # the reader helper failed or died
+    NO_DATA_ROOT = "no_data_root"
+    BAD_PARAMS = "bad_params"  # [field, allowed]
+    BAD_JOB = "bad_job"  # a worker does not run this job type
+    TIMEOUT = "timeout"
+    WORKER_CRASHED = "worker_crashed"
+    SHUTTING_DOWN = "shutting_down"
+    GONE = "gone"  # the client went away (nobody reads this reply)
+    RENDER_ERROR = "render_error"  # the renderer raised on a valid request
+
+
 class ProtocolError(Exception):
     """The peer sent something that is not a valid frame of this protocol version."""
 
-    def __init__(self, message: str, code: str = "protocol"):
+    def __init__(self, message: str, code: ErrorCode = ErrorCode.PROTOCOL):
         super().__init__(message)
-        self.code = code
+        self.code = ErrorCode(code)
 
 
 @dataclass
@@ -103,6 +128,16 @@ class Message:
     type: MsgType
     header: dict = field(default_factory=dict)
     payload: bytes = b""
+
+
+def error_header(code: ErrorCode, message: str, **extra) -> dict:
+    """The header of an ERROR / FAIL reply: ``{code, message, [field, allowed, ...]}``."""
+    return {"code": ErrorCode(code).value, "message": message, **extra}
+
+
+def error(code: ErrorCode, message: str, msg_type: MsgType = MsgType.ERROR, **extra) -> Message:
+    """An ERROR reply (or, with ``msg_type=MsgType.FAIL``, a worker's failed job)."""
+    return Message(msg_type, error_header(code, message, **extra))
 
 
 def pack(msg_type: MsgType, header: dict | None = None, payload: bytes | bytearray | memoryview = b"") -> bytes:
@@ -130,7 +165,7 @@ def parse_prefix(prefix: bytes) -> tuple[MsgType, int, int]:
     if magic != MAGIC:
         raise ProtocolError(f"bad magic {magic!r}: not a PermWeb render-server frame")
     if version != PROTOCOL_VERSION:
-        raise ProtocolError(f"protocol version {version} not supported (this side speaks {PROTOCOL_VERSION})", "version")
+        raise ProtocolError(f"protocol version {version} not supported (this side speaks {PROTOCOL_VERSION})", ErrorCode.VERSION)
     try:
         t = MsgType(mtype)
     except ValueError:

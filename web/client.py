@@ -16,7 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 
-from server.protocol import Address, Message, MsgType, ProtocolError, read_message, write_message
+from server.protocol import Address, ErrorCode, Message, MsgType, ProtocolError, read_message, write_message
 
 
 class RenderServerUnavailable(Exception):
@@ -32,7 +32,7 @@ class RenderServerBusy(Exception):
 class RenderFailed(Exception):
     def __init__(self, header: dict):
         super().__init__(header.get("message", "render failed"))
-        self.code = header.get("code", "render_error")
+        self.code = header.get("code", ErrorCode.RENDER_ERROR.value)
         self.header = header
 
 

@@ -21,6 +21,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from server.protocol import ErrorCode
 from web.client import RenderFailed, RenderServerBusy, RenderServerUnavailable
 from web.models import RenderRequest, allowed_values
 
@@ -67,28 +68,48 @@ def unavailable(message: str, retry_after: int = 1) -> JSONResponse:
     return JSONResponse(status_code=503, content={"detail": message}, headers={"Retry-After": str(retry_after)})
 
 
+#: The render server's ErrorCode -> (HTTP status, the field the answer names unless the
+#: reply names one, whether ``allowed`` is passed on).  422 answers are FastAPI-shaped
+#: (``detail`` is a list, see :func:`field_error`); 503 adds Retry-After; a code not listed
+#: (render_error, and any newer one) is a 500 that carries the code.
+HTTP_STATUS: dict[ErrorCode, tuple[int, str | None, bool]] = {
+    ErrorCode.UNKNOWN_VOLUME: (404, "volume", True),
+    ErrorCode.VOLUME_DELETED: (404, "volume", False),
+    ErrorCode.NOT_FOUND: (404, "volume", False),
+    ErrorCode.FORBIDDEN: (403, "volume", False),
+    ErrorCode.ALREADY_EXISTS: (409, "name", False),
+    ErrorCode.BAD_VOLUME: (422, "file", False),
+    ErrorCode.BAD_NAME: (422, "file", False),
+    ErrorCode.BAD_PARAMS: (422, None, False),
+    ErrorCode.TIMEOUT: (504, None, False),
+    ErrorCode.NO_DATA_ROOT: (503, None, False),
+    ErrorCode.WORKER_CRASHED: (503, None, False),
+    ErrorCode.SHUTTING_DOWN: (503, None, False),
+}
+
+
 def render_failed_response(exc: RenderFailed, where: str = "query", retry_after: int = 1) -> JSONResponse:
     h = exc.header
-    code = exc.code
-    if code == "unknown_volume":
-        return JSONResponse(status_code=404, content={"detail": h.get("message"), "field": "volume", "allowed": h.get("allowed", [])})
-    if code in ("volume_deleted", "not_found"):
-        return JSONResponse(status_code=404, content={"detail": h.get("message"), "field": h.get("field", "volume")})
-    if code == "forbidden":
-        return JSONResponse(status_code=403, content={"detail": h.get("message"), "field": "volume"})
-    if code == "already_exists":
-        return JSONResponse(status_code=409, content={"detail": h.get("message"), "field": h.get("field", "name")})
-    if code in ("bad_volume", "bad_name"):
-        return unprocessable([field_error(h.get("field", "file"), h.get("message", "invalid"), where=where)])
-    if code == "no_data_root":
-        return unavailable(h.get("message", code), retry_after)
-    if code == "bad_params":
-        return unprocessable([field_error(h.get("field"), h.get("message", "invalid"), where=where)])
-    if code == "timeout":
-        return JSONResponse(status_code=504, content={"detail": h.get("message")})
-    if code in ("worker_crashed", "shutting_down"):
-        return unavailable(h.get("message", code), retry_after)
-    return JSONResponse(status_code=500, content={"detail": f"render failed: {h.get('message', code)}", "code": code})
+    status, field, with_allowed = HTTP_STATUS.get(_code(exc.code), (500, None, False))
+    if status == 422:
+        return unprocessable([field_error(h.get("field", field), h.get("message", "invalid"), where=where)])
+    if status == 503:
+        return unavailable(h.get("message", exc.code), retry_after)
+    if status == 500:
+        return JSONResponse(status_code=500, content={"detail": f"render failed: {h.get('message', exc.code)}", "code": exc.code})
+    content = {"detail": h.get("message")}
+    if field is not None:
+        content["field"] = h.get("field", field)
+    if with_allowed:
+        content["allowed"] = h.get("allowed", [])
+    return JSONResponse(status_code=status, content=content)
+
+
+def _code(code: str) -> ErrorCode | None:
+    try:
+        return ErrorCode(code)
+    except ValueError:
+        return None
 
 
 def install(app: FastAPI) -> None:
