@@ -2,6 +2,6 @@
 
 import sys
 
-from .render_server import main
+from .cli import main
 
 sys.exit(main())

@@ -17,7 +17,7 @@ docker-compose services and the tests agree on names and defaults:
   PERMWEB_NUMBA_THREADS   numba threads per job; 0 = adaptive (cores // busy workers)
   PERMWEB_RETRY_AFTER     minimum Retry-After seconds on 503
   PERMWEB_SPLIT           frames (default) | auto: cut a lone request into bricks across
-                          the idle workers (see server/render_server.py)
+                          the idle workers (see server/scheduler.py)
   PERMWEB_DATA_ROOT       where uploaded volumes are stored (default
                           $XDG_CACHE_HOME/permweb/volumes, i.e. ~/.cache/permweb/volumes); the
                           web tier writes there, the render server reads there, nothing else

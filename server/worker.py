@@ -1,7 +1,7 @@
 """A render worker: a process forked by the render server that renders one job at a time.
 
 Life of a worker:
-  1. ``run()`` is entered in the freshly forked child (see ``RenderServer._spawn``).  The
+  1. ``run()`` is entered in the freshly forked child (see ``server.supervisor``).  The
      child has inherited the parent's shared-memory mappings of every volume; it wraps each
      in a read-only ndarray view and its own :class:`renderer.volume.Volume` (so derived
      arrays - gradient, classified volume - are cached per worker, in private memory).
@@ -28,9 +28,8 @@ Job types (``JOBS``): the header's ``job`` names the handler.
           merges the subframes (renderer.bricks.merge) and encodes the image.
   calibrate  renderer.quality.calibrate of the volume for the job's scene (``calibrate``:
           {angles, frames}); the reply header carries the table (server.scene), no payload.
-  A frame job may carry ``calibrate`` too (with ``budget_ms``): quality=auto on a scene not
-  calibrated yet - the worker calibrates, chooses (renderer.quality.choose), renders with
-  the chosen setting and returns the table with the image; the render server keeps it.
+          The render server keeps the table and chooses (server/calibrations.py); a frame
+          job always arrives with a plain setting.
 
 Numba threads: each job header may carry ``threads``; the server sets it to
 ``max(1, cores // busy workers)`` at dispatch, so a lone request uses every core through
@@ -41,20 +40,18 @@ slowest chunk).  A fixed count can be forced with ``PERMWEB_NUMBA_THREADS``.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import os
-import signal
 import socket
 import sys
 import time
 import traceback
-from dataclasses import asdict
 from typing import Callable
 
 import numpy as np
 
-from .protocol import MsgType, recv_message, send_message
+from .protocol import ErrorCode, MsgType, error_header, recv_message, send_message
+from .replies import encode_brick, frame_header
 
 #: job name -> handler(volumes, job header) -> (reply header, payload bytes)
 JOBS: dict[str, Callable[[dict, dict], tuple[dict, bytes]]] = {}
@@ -70,9 +67,9 @@ def register_job(name: str):
 class JobError(Exception):
     """A job the worker refuses (bad parameters, unknown volume): reported, not a crash."""
 
-    def __init__(self, code: str, message: str, **extra):
+    def __init__(self, code: ErrorCode, message: str, **extra):
         super().__init__(message)
-        self.code, self.extra = code, extra
+        self.code, self.extra = ErrorCode(code), extra
 
 
 def _set_threads(n: int | None) -> int:
@@ -92,11 +89,11 @@ def _volume_and_params(volumes: dict, job: dict):
 
     name = job.get("volume")
     if name not in volumes:
-        raise JobError("unknown_volume", f"volume {name!r} is not loaded", allowed=sorted(volumes))
+        raise JobError(ErrorCode.UNKNOWN_VOLUME, f"volume {name!r} is not loaded", allowed=sorted(volumes))
     try:
         return volumes[name], params_from_json(job.get("params", {}), volumes[name].stats)
     except (TypeError, ValueError) as e:
-        raise JobError("bad_params", str(e)) from None
+        raise JobError(ErrorCode.BAD_PARAMS, str(e)) from None
 
 
 @register_job("frame")
@@ -106,49 +103,22 @@ def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
 
     volume, params = _volume_and_params(volumes, job)
     threads = _set_threads(job.get("threads"))
-    chosen = table = None
-    if job.get("calibrate"):
-        from renderer.quality import choose
-
-        from .scene import choice_json
-
-        cal, table = _calibrate(volume, params, job, threads)
-        budget = job.get("budget_ms")
-        if not (isinstance(budget, (int, float)) and budget > 0):
-            raise JobError("bad_params", f"budget_ms must be > 0, got {budget!r}", field="budget_ms")
-        choice = choose(cal, float(budget))
-        params = params.with_(octree="auto", **choice.setting)
-        chosen = choice_json(choice, float(budget))
     t0 = time.perf_counter()
     res = render(volume, params)
     t1 = time.perf_counter()
     try:
         data = encode(res.image, job.get("format", "png"), job.get("size"), grey=res.grey)
     except ValueError as e:
-        raise JobError("bad_params", str(e)) from None
+        raise JobError(ErrorCode.BAD_PARAMS, str(e)) from None
     t2 = time.perf_counter()
-    header = {
-        "id": job.get("id"),
-        "job": "frame",
-        "pid": os.getpid(),
-        "threads": threads,
-        "render_ms": round(res.total_ms, 3),
-        "frame_ms": round((t1 - t0) * 1e3, 3),
-        "encode_ms": round((t2 - t1) * 1e3, 3),
-        "stages": [asdict(s) for s in res.stages],
-        "stages_header": res.stages_header(),
-        "native_shape": list(res.image.shape[:2]),
-        "grey": bool(res.grey),
-        "format": job.get("format", "png"),
-        "bytes": len(data),
-    }
-    if chosen is not None:
-        header.update(quality=chosen, calibration=table)
+    header = frame_header("frame", id=job.get("id"), threads=threads, render_ms=res.total_ms, frame_ms=(t1 - t0) * 1e3,
+                          encode_ms=(t2 - t1) * 1e3, stages=res.stages, image_shape=res.image.shape, grey=res.grey,
+                          fmt=job.get("format", "png"), nbytes=len(data))
     return header, data
 
 
-def _calibrate(volume, params, job: dict, threads: int):
-    """renderer.quality.calibrate for the job's scene: (Calibration, JSON table)."""
+def _calibrate(volume, params, job: dict, threads: int) -> dict:
+    """renderer.quality.calibrate for the job's scene, as the JSON table (server.scene)."""
     from renderer.quality import calibrate
 
     from .scene import calibration_to_json
@@ -158,18 +128,18 @@ def _calibrate(volume, params, job: dict, threads: int):
         angles = tuple(tuple(float(x) for x in a) for a in spec["angles"])
         frames = int(spec["frames"])
     except (KeyError, TypeError, ValueError) as e:
-        raise JobError("bad_params", f"bad calibration spec: {e}") from None
+        raise JobError(ErrorCode.BAD_PARAMS, f"bad calibration spec: {e}") from None
     t0 = time.perf_counter()
     cal = calibrate(volume, params, angles=angles, frames=frames)
     ms = (time.perf_counter() - t0) * 1e3
-    return cal, calibration_to_json(cal, job.get("volume"), job.get("params", {}), frames, ms, pid=os.getpid(), threads=threads)
+    return calibration_to_json(cal, job.get("volume"), job.get("params", {}), frames, ms, pid=os.getpid(), threads=threads)
 
 
 @register_job("calibrate")
 def calibrate_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
     volume, params = _volume_and_params(volumes, job)
     threads = _set_threads(job.get("threads"))
-    _, table = _calibrate(volume, params, job, threads)
+    table = _calibrate(volume, params, job, threads)
     return {"id": job.get("id"), "job": "calibrate", "pid": os.getpid(), "threads": threads, "calibration": table}, b""
 
 
@@ -182,8 +152,8 @@ def brick_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
 
     Every worker computes the same static plan from (volume, params, parts) - it is cheap
     and deterministic - and renders brick ``part`` over the shared volume; the reply's
-    payload is the brick's subframe: ``acc`` (float32 [rows, cols, C]) then ``zfirst``
-    (int32 [rows, cols]); the render server merges them (binary tree) and encodes.
+    payload is the brick's subframe (server.replies.encode_brick); the render server merges
+    them (binary tree) and encodes.
     """
     from renderer import bricks
 
@@ -191,7 +161,7 @@ def brick_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
     try:
         n, i = int(job["parts"]), int(job["part"])
     except (TypeError, ValueError, KeyError) as e:
-        raise JobError("bad_params", str(e)) from None
+        raise JobError(ErrorCode.BAD_PARAMS, str(e)) from None
     threads = _set_threads(job.get("threads"))
     key = (job.get("volume"), repr(sorted(job.get("params", {}).items())), n)
     tasks = _PLANS.get(key)
@@ -201,16 +171,7 @@ def brick_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
             _PLANS.clear()
         _PLANS[key] = tasks
     part = bricks.render_part(volume, tasks[i])
-    sub = part.subframe
-    acc = np.ascontiguousarray(sub.acc, dtype=np.float32)
-    zf = np.ascontiguousarray(sub.zfirst, dtype=np.int32)
-    header = {
-        "id": job.get("id"), "job": "brick", "pid": os.getpid(), "threads": threads,
-        "index": part.index, "grid": list(tasks[i].grid), "row0": int(sub.row0), "col0": int(sub.col0),
-        "acc_shape": list(acc.shape), "owned": int(sub.owned), "visited": int(sub.visited),
-        "stages": [asdict(s) for s in part.stages], "ms": round(part.ms, 3), "grey": bool(part.grey),
-    }
-    return header, acc.tobytes() + zf.tobytes()
+    return encode_brick(part, tasks[i].grid, id=job.get("id"), job="brick", threads=threads)
 
 
 # ---- warm-up ----------------------------------------------------------------------------
@@ -238,14 +199,9 @@ def _warm_volume(dtype: np.dtype):
 
 
 def _variants() -> list[dict]:
-    """Extra parameter sets for kernels behind a switch (the octree, once it exists)."""
-    from renderer.pipeline import PARAM_CHOICES, RenderParams
-
-    names = {f.name for f in dataclasses.fields(RenderParams)}
-    out = [{}]
-    if "octree" in names and "on" in PARAM_CHOICES.get("octree", ()):
-        out.append({"octree": "on"})
-    return out
+    """The parameter sets, beyond the defaults, that reach kernels behind a switch: the
+    octree's leaping kernels (``octree="on"``; composite mode only)."""
+    return [{}, {"octree": "on"}]
 
 
 def warm_up(volumes: dict, bricks: bool = False) -> float:
@@ -274,40 +230,6 @@ def warm_up(volumes: dict, bricks: bool = False) -> float:
 
 
 # ---- the process ------------------------------------------------------------------------
-
-
-def after_fork(keep_fds: set[int]) -> None:
-    """In the child: drop what belongs to the parent's event loop and its clients.
-
-    The child inherits copies of every socket the parent has open (listening sockets,
-    client connections, the other workers' channels, the event loop's epoll and self-pipe).
-    Holding a client's socket open would hide the client's EOF from the parent, and holding
-    another worker's channel would hide that worker's death, so every inherited socket,
-    pipe and anonymous inode except ``keep_fds`` is closed.  Regular files and the
-    /dev/shm blocks stay (mmap keeps its own descriptor).  The child never returns to the
-    parent's event loop: it leaves with ``os._exit``.
-    """
-    try:
-        signal.set_wakeup_fd(-1)
-    except (ValueError, OSError):
-        pass
-    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
-        signal.signal(sig, signal.SIG_DFL)
-    # Ctrl-C in a terminal reaches the whole process group; the parent shuts workers down.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for name in os.listdir("/proc/self/fd"):
-        fd = int(name)
-        if fd <= 2 or fd in keep_fds:
-            continue
-        try:
-            target = os.readlink(f"/proc/self/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith(("socket:", "pipe:", "anon_inode:")):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
 
 def run(chan: socket.socket, shared: dict, threads: int | None = None, warmup: bool = True, bricks: bool = False) -> None:
@@ -397,19 +319,19 @@ def _serve(chan: socket.socket, shared: dict, threads: int | None, warmup: bool,
             send_message(chan, MsgType.VOLUME_DROPPED, drop_volume(shared, volumes, msg.header.get("name")))
             continue
         if msg.type != MsgType.JOB:
-            send_message(chan, MsgType.FAIL, {"code": "protocol", "message": f"worker expects JOB, got {msg.type.name}"})
+            send_message(chan, MsgType.FAIL, error_header(ErrorCode.PROTOCOL, f"worker expects JOB, got {msg.type.name}"))
             continue
         job = msg.header
         handler = JOBS.get(job.get("job"))
         try:
             if handler is None:
-                raise JobError("bad_job", f"job type {job.get('job')!r} unknown; this worker runs {', '.join(sorted(JOBS))}")
+                raise JobError(ErrorCode.BAD_JOB, f"job type {job.get('job')!r} unknown; this worker runs {', '.join(sorted(JOBS))}")
             header, payload = handler(volumes, job)
         except JobError as e:
-            send_message(chan, MsgType.FAIL, {"id": job.get("id"), "code": e.code, "message": str(e), **e.extra})
+            send_message(chan, MsgType.FAIL, {"id": job.get("id"), **error_header(e.code, str(e), **e.extra)})
         except Exception as e:  # noqa: BLE001 - a failed render must not take the worker down
             traceback.print_exc()
-            send_message(chan, MsgType.FAIL, {"id": job.get("id"), "code": "render_error",
-                                              "message": f"{type(e).__name__}: {e}"})
+            send_message(chan, MsgType.FAIL, {"id": job.get("id"),
+                                              **error_header(ErrorCode.RENDER_ERROR, f"{type(e).__name__}: {e}")})
         else:
             send_message(chan, MsgType.DONE, header, payload)

@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", required=True)
     r.set_defaults(func=cmd_render)
 
-    from server.render_server import add_server_options
+    from server.cli import add_server_options
 
     rs = sub.add_parser("render-server", help="run the persistent render server (forks render workers)")
     add_server_options(rs)
@@ -118,13 +118,13 @@ def _add_web_options(p: argparse.ArgumentParser) -> None:
 
 
 def _settings(ns: argparse.Namespace):
-    from server.render_server import settings_from_args
+    from server.cli import settings_from_args
 
     return settings_from_args(ns)
 
 
 def cmd_render_server(ns: argparse.Namespace) -> int:
-    from server.render_server import run_from_args
+    from server.cli import run_from_args
 
     return run_from_args(ns)
 

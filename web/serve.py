@@ -1,8 +1,8 @@
 """``permweb serve`` (render server + web tier), ``permweb web`` (web tier only) and
 ``permweb status`` (ask the render server; the docker-compose health check).
 
-``serve`` starts the render server as a child process (``python -m server`` with the same
-settings), waits until its socket answers, then runs uvicorn in this process; when uvicorn
+``serve`` starts the render server as a child process (a fresh interpreter, spawned by
+multiprocessing and handed the same Settings object), waits until its socket answers, then runs uvicorn in this process; when uvicorn
 stops (Ctrl-C, SIGTERM) the render server is stopped too.  Two processes rather than one
 because the render server forks workers and must not carry uvicorn's event loop, sockets
 and threads into them.  The web tier does not wait for the workers' JIT warm-up: renders
@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
-import subprocess
 import sys
 import time
 
@@ -24,17 +22,18 @@ from server.protocol import Address, MsgType, ProtocolError, request
 log = logging.getLogger("permweb.serve")
 
 
-def render_server_command(s: Settings) -> list[str]:
-    cmd = [sys.executable, "-m", "server", "--socket", s.socket, "--workers", str(s.workers),
-           "--queue-length", str(s.queue_length), "--numba-threads", str(s.numba_threads)]
-    for v in s.volumes:
-        cmd += ["--volume", v]
-    if s.render_tcp:
-        cmd += ["--render-tcp", s.render_tcp]
-    if not s.warmup:
-        cmd.append("--no-warmup")
-    cmd += ["--split", s.split, "--data-root", s.data_root]
-    return cmd
+def start_render_server(s: Settings, log_level: str = "info"):
+    """The render server in a process of its own, handed ``s`` itself (multiprocessing with
+    the spawn method: a fresh interpreter, so nothing of this process - uvicorn's loop,
+    sockets, threads - reaches the workers it forks)."""
+    import multiprocessing
+
+    from server.cli import run_process
+
+    proc = multiprocessing.get_context("spawn").Process(target=run_process, args=(s, log_level.upper()),
+                                                        name="permweb-render-server")
+    proc.start()
+    return proc
 
 
 def probe(address: Address, timeout: float = 2.0) -> dict | None:
@@ -46,11 +45,13 @@ def probe(address: Address, timeout: float = 2.0) -> dict | None:
     return m.header if m.type == MsgType.STATUS_REPLY else None
 
 
-def wait_listening(address: Address, proc: subprocess.Popen | None = None, timeout: float = 120.0) -> dict:
+def wait_listening(address: Address, proc=None, timeout: float = 120.0) -> dict:
+    """The first STATUS of the render server at ``address``; RuntimeError if ``proc`` (a
+    multiprocessing.Process) exits first or nothing answers within ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if proc is not None and proc.poll() is not None:
-            raise RuntimeError(f"render server exited with code {proc.returncode} during start-up")
+        if proc is not None and proc.exitcode is not None:
+            raise RuntimeError(f"render server exited with code {proc.exitcode} during start-up")
         st = probe(address)
         if st is not None:
             return st
@@ -74,7 +75,7 @@ def run_web(s: Settings, log_level: str = "info") -> None:
 
 
 def serve(s: Settings, log_level: str = "info") -> int:
-    proc = subprocess.Popen(render_server_command(s))
+    proc = start_render_server(s, log_level)
     try:
         try:
             wait_listening(Address.parse(s.render_address), proc)
@@ -89,14 +90,14 @@ def serve(s: Settings, log_level: str = "info") -> int:
         stop_process(proc)
 
 
-def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
+def stop_process(proc, timeout: float = 10.0) -> None:
+    """SIGTERM, ``timeout`` s grace, then SIGKILL (``proc``: a multiprocessing.Process)."""
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(timeout)
+        if proc.is_alive():
             proc.kill()
-            proc.wait()
+    proc.join()
 
 
 def status(address: Address, memory: bool = False, as_json: bool = False) -> int:

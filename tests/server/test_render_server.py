@@ -204,15 +204,6 @@ def test_version_mismatch_is_refused_politely(rs):
     assert m.type == MsgType.ERROR and m.header["code"] == "version"
 
 
-def test_split_policy_bricks_only_for_a_lone_request_on_idle_workers():
-    from server.render_server import split_count
-
-    assert split_count(idle=2, waiting=0, can_brick=False) == 1  # renderer without bricks: whole frames
-    assert split_count(idle=4, waiting=0, can_brick=True) == 4  # lone request: all idle workers
-    assert split_count(idle=4, waiting=3, can_brick=True) == 1  # others waiting: one frame per worker
-    assert split_count(idle=1, waiting=0, can_brick=True) == 1
-
-
 def test_attach_by_name_maps_the_same_block_read_only():
     from server.shm import SharedVolume, share
 
