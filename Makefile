@@ -37,7 +37,7 @@ bench: $(STAMP)
 
 # Regenerates docs/accuracy.md and its plots from scratch (3-4 minutes here, at most ~10; QUICK=1 for a ~1 minute run).
 report: $(STAMP)
-	$(PY) bench/report.py $(if $(QUICK),--quick)
+	$(PY) -m bench.report $(if $(QUICK),--quick)
 
 # Every benchmark, full size (their tables go to stdout).
 bench-all: $(STAMP)

@@ -1,4 +1,4 @@
-"""Smoke test of the report (bench/report.py) on tiny inputs: every section is written and
+"""Smoke test of the report (bench/report/) on tiny inputs: every section is written and
 every plot is a decodable PNG.  No timing is asserted: the numbers are whatever this
 machine measured."""
 
@@ -10,6 +10,7 @@ import pytest
 from PIL import Image
 
 from bench import report
+from bench.report import knobs, scaling
 
 SECTIONS = (
     "## 1. Fig. 2 measured",
@@ -63,10 +64,10 @@ def test_tables_have_the_expected_rows(generated):
 
 def test_pareto_front():
     pts = [(1.0, 5.0), (2.0, 3.0), (3.0, 4.0), (4.0, 0.0), (1.5, 5.0)]
-    assert report.pareto(pts) == [0, 1, 3]
+    assert knobs.frontier(pts) == [0, 1, 3]
 
 
 def test_cost_model_fit_is_exact_on_a_cubic():
     sizes = [16, 32, 64]
-    a, b, res = report.fit_cost(sizes, [2.0 + 3e-5 * n**3 for n in sizes])
+    a, b, res = scaling.fit_cost(sizes, [2.0 + 3e-5 * n**3 for n in sizes])
     assert abs(a - 2.0) < 1e-9 and abs(b - 3e-5) < 1e-15 and abs(res).max() < 1e-9

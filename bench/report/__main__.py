@@ -1,0 +1,7 @@
+"""``python -m bench.report`` (make report)."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
