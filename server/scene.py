@@ -65,6 +65,11 @@ def tf_from_json(tf, stats: dict | None = None) -> str | TransferFunction:
     raise ValueError("tf must be a preset name or a list of [value, r, g, b, a] control points")
 
 
+def window_tf(center: float, width: float) -> dict:
+    """The JSON tf of a window/level (what :func:`tf_from_json` turns into the ramp)."""
+    return {"window": [center, width]}
+
+
 def _number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 

@@ -39,7 +39,7 @@ def params_from_args(ns: argparse.Namespace) -> RenderParams:
 
 
 def cmd_render(ns: argparse.Namespace) -> int:
-    from server.scene import tf_from_json
+    from server.scene import tf_from_json, window_tf
     from server.volumes import load_volume
 
     out = Path(ns.output)
@@ -55,7 +55,7 @@ def cmd_render(ns: argparse.Namespace) -> int:
         volume = load_volume(ns.volume)
         params = params_from_args(ns)
         if window[0] is not None:  # the same grey window ramp as the API's window_center/window_width
-            params = params.with_(tf=tf_from_json({"window": list(window)}, volume.stats))
+            params = params.with_(tf=tf_from_json(window_tf(*window), volume.stats))
         t0 = time.perf_counter()
         res = render(volume, params)
         data = encode(res.image, fmt, ns.size, grey=res.grey)

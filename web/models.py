@@ -3,16 +3,16 @@
 ``RenderRequest`` = every field of :class:`renderer.pipeline.RenderParams` (same name, same
 default), typed from the registries: a name in ``PARAM_CHOICES`` becomes a ``Literal`` of
 exactly those choices, a name in ``PARAM_RANGES`` a number with those bounds, a ``bool`` a
-bool; angles are any finite float.  A field the renderer adds later (``octree_threshold``,
-when renderer/octree.py lands) appears in the API, the form and the CLI without an edit
-here, provided it is a bool, a number or a registered choice.
+bool; angles are any finite float.  A field the renderer adds later appears in the API,
+the form and the CLI without an edit here, provided it is a bool, a number or a registered
+choice.  Field descriptions reuse the form's labels (web/form.py).
 
 Service-level fields added here: ``volume`` (a loaded volume's name), ``window_center`` and
 ``window_width`` (window/level: both or neither; they replace ``tf`` by the grey ramp
 ``window_ramp(center, width, 0.25)`` over the volume's range, see server/scene.py),
 ``quality`` (manual | auto) and ``budget_ms`` (a frame-time budget > 0, required by
 auto, ignored by manual: the render server renders the most accurate calibrated setting
-predicted to fit it, see server/render_server.py), ``size`` (longer side of the image in
+predicted to fit it, see server/calibrations.py), ``size`` (longer side of the image in
 pixels, 16..2048; default: the native render size) and ``format`` (png | gif).  Unknown field names are rejected (``extra="forbid"``): a typo
 such as ``rotx=30`` is a 422, not a silently ignored parameter.
 
@@ -33,32 +33,19 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 from renderer.image import MAX_SIZE
 from renderer.pipeline import PARAM_CHOICES, PARAM_RANGES, RenderParams
 from renderer.transfer import PRESETS, custom
+from server.scene import window_tf
+from web.form import LABELS
 
 #: Formats the web API serves (the CLI and the render server also write .npy).
 API_FORMATS = ("png", "gif")
 DEFAULT_VOLUME = "mri_head"
 MIN_SIZE = 16
 
-#: Human labels for the form; optional (a field without one shows its name).
-LABELS = {
-    "rx": "rotate x (deg)", "ry": "rotate y (deg)", "rz": "rotate z (deg)",
-    "mode": "projection mode", "filter": "reconstruction filter", "classification": "classification order",
-    "tf": "transfer function", "shading": "shading", "gradient": "gradient operator",
-    "ka": "ambient ka", "kd": "diffuse kd", "ks": "specular ks", "shininess": "shininess",
-    "ert": "early ray termination opacity", "sampling": "samples per voxel",
-    "octree_threshold": "octree threshold", "volume": "volume", "size": "image size (px)", "format": "format",
-    "window_center": "window center (data units)", "window_width": "window width (data units)",
-    "quality": "quality (auto: best within the budget)", "budget_ms": "frame budget (ms)",
-}
-#: Placeholders of number inputs whose default is "not set".
-PLACEHOLDERS = {"size": "native", "window_center": "off", "window_width": "off", "budget_ms": "ms, for auto"}
 QUALITY_MODES = ("manual", "auto")
 WINDOW_FIELDS = ("window_center", "window_width")
 
 GET_TF_MESSAGE = ("custom transfer functions ([[value, r, g, b, a], ...] control points) are accepted only in the JSON "
                   "body of POST /api/v1/render; GET takes a preset name: " + ", ".join(PRESETS))
-#: Fields the form tucks into an "advanced" section (everything else is shown).
-ADVANCED = frozenset({"gradient", "ka", "kd", "ks", "shininess", "ert", "sampling"})
 
 
 def _type_name(t) -> str:
@@ -137,10 +124,13 @@ class _Base(BaseModel):
     def render_params(self) -> dict:
         """The RenderParams keyword arguments (JSON-safe) for the render server; the window,
         if given, travels as tf = {"window": [center, width]} (server/scene.py)."""
-        out = {n: getattr(self, n) for n in render_param_names()}
+        return self._with_window({n: getattr(self, n) for n in render_param_names()})
+
+    def _with_window(self, params: dict) -> dict:
+        """``params`` with the window, when both numbers are given, as its tf."""
         if self.window_center is not None and self.window_width is not None:
-            out["tf"] = {"window": [self.window_center, self.window_width]}
-        return out
+            params["tf"] = window_tf(self.window_center, self.window_width)
+        return params
 
     def to_render_params(self) -> RenderParams:
         from server.scene import params_from_json
@@ -207,10 +197,7 @@ class _SceneBase(_QueryBase):
     def scene_params(self) -> dict:
         from server.scene import SCENE_FIELDS
 
-        out = {k: getattr(self, k) for k in SCENE_FIELDS}
-        if self.window_center is not None and self.window_width is not None:
-            out["tf"] = {"window": [self.window_center, self.window_width]}
-        return out
+        return self._with_window({k: getattr(self, k) for k in SCENE_FIELDS})
 
 
 SceneQuery: type[_Base] = create_model("SceneQuery", __base__=_SceneBase,

@@ -21,7 +21,8 @@ from fastapi.responses import HTMLResponse
 
 from web.api.deps import ClientDep, SettingsDep
 from web.client import RenderServerUnavailable
-from web.models import ADVANCED, LABELS, PLACEHOLDERS, RenderRequest
+from web.form import ADVANCED, LABELS, PLACEHOLDERS
+from web.models import RenderRequest
 
 router = APIRouter(include_in_schema=False)
 
