@@ -9,7 +9,7 @@ back to be merged by the k-d tree parallel product.
     from dask.distributed import Client
     dr = DaskRenderer(Client("tcp://10.0.0.5:8786"))   # or a LocalCluster
     dr.add_volume(volume)
-    image = dr.render("mri_head", RenderParams(rx=30), bricks=8).image
+    image = dr.render("mri_head", RenderParams(rx=30), bricks_count=8).image
 
 Workers need this package installed (the tasks are plain functions of it).  Per-worker
 caches (classification, octree per brick region) live in a Volume each worker builds

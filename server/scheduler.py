@@ -9,7 +9,7 @@ maximises throughput (no merge, no per-brick ghost-region PPS, no subframe traff
 treats every request alike.  The default is ``split="frames"``: the lone request instead
 gets all cores through its job's numba thread count (``threads = cores // busy workers``,
 the same shared-memory parallelism inside one worker), which measured faster on the 2-core
-development host (docs/performance.md).  Bricks pay off when one frame's work is large
+development host (docs/service-measurements.md).  Bricks pay off when one frame's work is large
 against the merge and per-brick overheads (large volumes, many workers);
 ``PERMWEB_SPLIT=auto`` turns them on.
 
