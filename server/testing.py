@@ -20,6 +20,22 @@ from .protocol import Address, Message, MsgType, ProtocolError, request
 READY_TIMEOUT = float(os.environ.get("PERMWEB_TEST_READY_TIMEOUT", "900"))
 
 
+#: A head render that takes seconds in one worker (3x finer sampling, shading): what the
+#: tests use to keep workers busy.
+SLOW = {"rx": 30.0, "sampling": 3.0, "shading": True, "tf": "mri_head"}
+
+
+def wait_until(pred, timeout: float = 60.0, what: str = "condition", interval: float = 0.02):
+    """``pred()``'s first true value, polled every ``interval`` s; AssertionError after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(interval)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
 def _terminate(proc: subprocess.Popen) -> None:
     """SIGTERM, 15 s grace, then SIGKILL."""
     if proc.poll() is None:

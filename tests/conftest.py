@@ -27,5 +27,15 @@ def angle_triples():
 
 
 @pytest.fixture(scope="session")
+def phantom_path(tmp_path_factory):
+    """A 32^3 float sphere saved as ball32.npy (the render-server and web tests' second volume)."""
+    from renderer.phantoms import sphere
+
+    p = tmp_path_factory.mktemp("vol") / "ball32.npy"
+    np.save(p, sphere(32)[0])
+    return str(p)
+
+
+@pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(20261214)

@@ -16,22 +16,10 @@ import numpy as np
 import pytest
 
 from renderer.image import encode
-from renderer.phantoms import sphere
 from renderer.pipeline import RenderParams, render
 from server.protocol import Address, MsgType, pack, recv_message, request, send_message
-from server.testing import start_render_server
+from server.testing import SLOW, start_render_server, wait_until
 from server.volumes import load_volume
-
-#: A render of the head that takes seconds in one worker (3x finer sampling, shading).
-SLOW = {"rx": 30.0, "sampling": 3.0, "shading": True, "tf": "mri_head"}
-
-
-@pytest.fixture(scope="module")
-def phantom_path(tmp_path_factory):
-    p = tmp_path_factory.mktemp("vol") / "ball32.npy"
-    np.save(p, sphere(32)[0])
-    return str(p)
-
 
 @pytest.fixture(scope="module")
 def rs(tmp_path_factory, phantom_path):
@@ -48,16 +36,6 @@ def _slow_in_thread(rs, results: list, params=SLOW):
     t = threading.Thread(target=go)
     t.start()
     return t
-
-
-def _wait(pred, timeout=60.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def test_volumes_live_in_shared_memory_once(rs):
@@ -146,12 +124,12 @@ def test_client_gone_while_queued_is_dropped_not_rendered(rs):
     before = rs.status()["stats"]
     results: list = []
     threads = [_slow_in_thread(rs, results) for _ in range(2)]
-    _wait(lambda: sum(w["state"] == "busy" for w in rs.status()["workers"]) == 2, what="both workers busy")
+    wait_until(lambda: sum(w["state"] == "busy" for w in rs.status()["workers"]) == 2, what="both workers busy")
     with socket.socket(socket.AF_UNIX) as s:  # a third request queues ... and its client leaves
         s.connect(rs.socket_path)
         send_message(s, MsgType.RENDER, {"volume": "mri_head", "params": {"rx": 1.0}, "format": "png"})
-        _wait(lambda: rs.status()["queue"]["waiting"] == 1, what="queued")
-    _wait(lambda: rs.status()["stats"].get("dropped", 0) == before.get("dropped", 0) + 1, what="dropped")
+        wait_until(lambda: rs.status()["queue"]["waiting"] == 1, what="queued")
+    wait_until(lambda: rs.status()["stats"].get("dropped", 0) == before.get("dropped", 0) + 1, what="dropped")
     assert rs.status()["queue"]["waiting"] == 0
     for t in threads:
         t.join()
@@ -165,7 +143,7 @@ def test_killed_worker_is_replaced_and_its_request_retried(rs):
     crashed = rs.status()["stats"].get("crashed", 0)
     results: list = []
     t = _slow_in_thread(rs, results)
-    victim = _wait(lambda: next((w["pid"] for w in rs.status()["workers"] if w["state"] == "busy"), None), what="busy worker")
+    victim = wait_until(lambda: next((w["pid"] for w in rs.status()["workers"] if w["state"] == "busy"), None), what="busy worker")
     os.kill(victim, signal.SIGKILL)
     t.join()
     [m] = results

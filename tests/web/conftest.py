@@ -3,21 +3,9 @@ loopback port, as child processes.  Nothing of the renderer is mocked."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from renderer.phantoms import sphere
 from server.testing import running_stack
-
-#: A head render that takes seconds in one worker.
-SLOW = {"rx": 30.0, "sampling": 3.0, "shading": True, "tf": "mri_head"}
-
-
-@pytest.fixture(scope="session")
-def phantom_path(tmp_path_factory):
-    p = tmp_path_factory.mktemp("vol") / "ball32.npy"
-    np.save(p, sphere(32)[0])
-    return str(p)
 
 
 @pytest.fixture(scope="module")

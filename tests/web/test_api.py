@@ -20,7 +20,7 @@ import pytest
 from PIL import Image
 
 from renderer.pipeline import PARAM_CHOICES, RenderParams
-from tests.web.conftest import SLOW
+from server.testing import SLOW
 
 HEAD = {"volume": "mri_head", "rx": 90, "tf": "mri_head", "shading": True, "size": 256}
 

@@ -27,9 +27,8 @@ from renderer.transfer import presets_for
 from renderer.volume import Volume
 from server.protocol import MsgType
 from server.readers import read_volume
-from server.testing import READY_TIMEOUT, running_stack, start_render_server
+from server.testing import READY_TIMEOUT, SLOW, running_stack, start_render_server, wait_until
 from tests.server.test_readers import make_series
-from tests.web.conftest import SLOW
 
 MAX_BYTES = 300_000
 MAX_VOXELS = 40_000
@@ -76,13 +75,7 @@ def maps(pid: int) -> str:
 
 
 def _wait(pred, timeout=30.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, timeout, what, interval=0.05)
 
 
 def _leftovers(root: Path) -> list[str]:
