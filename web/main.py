@@ -2,11 +2,12 @@
 
   server/config.py     Settings (pydantic-settings, PERMWEB_ prefix), shared with the render server
   web/api/deps.py      SettingsDep, ClientDep (from app.state)
-  web/api/main.py      the /api/v1 router; resources in web/api/routes/{render,volumes}.py
+  web/api/main.py      the /api/v1 router; resources in web/api/routes/{render,volumes,quality}.py
   web/upload.py        multipart uploads streamed into the data root (server/storage.py)
   web/api/routes/health.py   /health (liveness), /health/render (render-server readiness)
-  web/pages.py         GET / (the form); web/templates, web/static
-  web/errors.py        422 / 404 / 503 / 504 / 500 as JSON with messages, never tracebacks
+  web/pages.py         GET / (the form); its labels in web/form.py; web/templates, web/static
+  web/errors.py        422 / 404 / 503 / 504 / 500 as JSON with messages, never tracebacks;
+                       the render server's ErrorCode -> HTTP status table
   web/client.py        the asyncio render-server client (Unix socket or TCP loopback)
 
 The lifespan creates the client; it holds no connection (one per request), so the web
