@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
+import os
+
 import numpy as np
 import pytest
 
@@ -39,3 +42,50 @@ def phantom_path(tmp_path_factory):
 @pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(20261214)
+
+
+# ---- command-line options -------------------------------------------------------------
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--regenerate-golden", action="store_true", default=False,
+        help="rewrite tests/golden/*.png from the current renderer instead of comparing against them "
+             "(tests/renderer/test_golden.py); review the new images and commit them as a change of look",
+    )
+
+
+@pytest.fixture(scope="session")
+def regenerate_golden(request) -> bool:
+    return bool(request.config.getoption("--regenerate-golden"))
+
+
+# ---- optional dependencies: skip locally, fail in CI ----------------------------------
+
+
+def in_ci() -> bool:
+    """True under CI (``CI=true``, as GitHub Actions, GitLab and most CI systems set it)."""
+    return os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
+
+def require(available: bool, what: str, how: str) -> None:
+    """The one rule for optional test dependencies (a browser, Dask, ...).
+
+    If ``available`` is false: under ``CI=true`` the test FAILS (a CI run without the
+    dependency must not stay green); elsewhere it is skipped with a reason that says what is
+    missing and how to install it (``how``).
+    """
+    if available:
+        return
+    msg = f"{what} is not available; install it with: {how}"
+    if in_ci():
+        pytest.fail(f"{msg} (CI=true: a missing test dependency fails the run instead of skipping)", pytrace=False)
+    pytest.skip(msg)
+
+
+def importable(module: str) -> bool:
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        return False
+    return True
