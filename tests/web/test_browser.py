@@ -1,7 +1,8 @@
 """The form in a real browser: Playwright driving Debian's chromium against the real stack.
 
-Skipped only when /usr/bin/chromium is absent (``make test`` installs it when run as root,
-as CI is); the skip reason says so.
+Needs Debian's chromium (``make test`` installs it when run as root, as CI is) and the
+playwright package (the ``browser`` extra).  Missing either: under ``CI=true`` every test here
+fails, elsewhere it is skipped with the install command (tests.conftest.require).
 """
 
 from __future__ import annotations
@@ -13,11 +14,20 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.conftest import importable, require
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-pytestmark = pytest.mark.skipif(not shutil.which("chromium"), reason="Debian chromium not installed (apt-get install chromium)")
 
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _browser_available():
+    """Checked before the stack starts (autouse fixtures come first)."""
+    require(importable("playwright.sync_api"), "the playwright package", ".venv/bin/pip install -e '.[browser]'")
+    require(shutil.which("chromium") is not None, "Debian's chromium (/usr/bin/chromium)",
+            "sudo apt-get install chromium (make test does it when run as root)")
 
 
 @pytest.fixture(scope="module")
