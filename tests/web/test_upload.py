@@ -19,6 +19,7 @@ import nibabel as nib
 import nrrd
 import numpy as np
 import pytest
+from PIL import Image
 
 from renderer.image import encode
 from renderer.phantoms import sphere
@@ -69,6 +70,16 @@ def get_render(web, **q):
     return httpx.get(web.url + "/api/v1/render", params=q, timeout=300)
 
 
+def shm_array(info: dict) -> np.ndarray:
+    """The voxels of a loaded volume as the workers map them: its shared-memory block."""
+    return np.fromfile(f"/dev/shm/{info['shm']}", dtype=np.dtype(info["dtype"])).reshape(info["shape"])
+
+
+def png_pixels(png: bytes) -> np.ndarray:
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    return np.asarray(Image.open(io.BytesIO(png)))
+
+
 def maps(pid: int) -> str:
     with open(f"/proc/{pid}/maps") as f:
         return f.read()
@@ -101,6 +112,7 @@ def test_uploaded_npy_is_listed_rendered_by_every_worker_from_one_shared_block(u
     assert listed["ball32"]["origin"] == "file" and not listed["ball32"]["deletable"]
     assert httpx.get(web.url + "/api/v1/volumes/ball_ct", timeout=30).json()["shm"] == info["shm"]
     assert os.path.getsize(f"/dev/shm/{info['shm']}") == a.nbytes  # read once into one block
+    assert np.array_equal(shm_array(info), a)  # ... holding the file's voxels
 
     # a new dtype (int16) makes each worker warm its kernels up for it before it takes jobs
     _wait(lambda: all(w["pending_control"] == 0 for w in rs.status()["workers"]), READY_TIMEOUT, "workers to map it")
@@ -128,6 +140,7 @@ def test_uploaded_npy_is_listed_rendered_by_every_worker_from_one_shared_block(u
 def test_every_format_uploads_and_renders(up_stack, tmp_path, fmt):
     rs, web = up_stack
     a = (sphere(20)[0] * 900 + 50).astype(np.uint16)
+    want = a
     fields = {}
     if fmt in ("nii.gz", "nii"):
         p = tmp_path / f"v.{fmt}"
@@ -149,7 +162,7 @@ def test_every_format_uploads_and_renders(up_stack, tmp_path, fmt):
         fields = {"shape": "20,20,20", "dtype": ">u2", "spacing": "1.5,1.2,1.0"}
     else:
         p = tmp_path / "series"
-        make_series(p, n=6, shape=(12, 10))
+        want = make_series(p, n=6, shape=(12, 10))
         files = [(f.name, f.read_bytes()) for f in sorted(p.iterdir())]
     name = "v_" + fmt.replace(".", "_")
     r = post(web, name, files, **fields)
@@ -161,8 +174,20 @@ def test_every_format_uploads_and_renders(up_stack, tmp_path, fmt):
     assert r.json()["stored"]["kind"] == {"nhdr": "header", "dicom": "series"}.get(fmt, "file")
     if fmt == "dicom":
         assert info["modality"] == "CT" and info["recommended_presets"] == list(presets_for("CT"))
+    # the voxels the workers map are the file's: the array written above (DICOM: the
+    # rescaled series make_series describes), not merely what our own reader makes of it
+    _wait(lambda: all(w["pending_control"] == 0 for w in rs.status()["workers"]), READY_TIMEOUT, "workers to map it")
+    served = shm_array(info)
+    assert served.shape == want.shape
+    assert np.array_equal(served.astype(np.float64), want.astype(np.float64)), fmt
+    # the image is a render of those voxels with the same parameters, pixel for pixel
     img = get_render(web, volume=name, rx=20, size=64)
-    assert img.status_code == 200 and img.content[:8] == b"\x89PNG\r\n\x1a\n"
+    assert img.status_code == 200 and img.headers["content-type"] == "image/png"
+    local = Volume(np.ascontiguousarray(want.astype(served.dtype)), tuple(info["spacing"]))
+    local_png = encode(render(local, RenderParams(rx=20)).image, "png", 64)
+    got_px, want_px = png_pixels(img.content), png_pixels(local_png)
+    assert got_px.shape == want_px.shape and np.array_equal(got_px, want_px), fmt
+    assert got_px.max() > 0  # a picture, not black
     assert delete(web, name).status_code == 204
 
 
