@@ -5,9 +5,11 @@ For a volume sampled from an analytic shape (:class:`renderer.phantoms.Sphere` o
 
 * every object voxel q is sent to its screen voxel s = Perm(q) (renderer.view.permute), and
   that sample's exact point is p = R^-1 (s - c_s) + c (renderer.view.screen_to_data);
-* each method estimates the volume at p: one-pass zero-order hold (floor(p + 1/2),
-  clamped), one-pass trilinear (clamp-to-edge), and multipass (the value the 1-D shear
-  passes of :mod:`renderer.multipass` leave at screen voxel s);
+* each method estimates the volume at p: one-pass zero-order hold and one-pass trilinear
+  are **the shipped warp kernel's own samples** (:func:`kernel_samples`: the compiled
+  ``renderer._kernels.raycast.warp_composite`` that renderer.warp.warp_composite runs, so
+  the numbers measure what a render resamples, not a copy of the sampler), and multipass
+  is the value the 1-D shear passes of :mod:`renderer.multipass` leave at screen voxel s;
 * **point error** (Fig. 2): |estimate - shape.value(p)| summed along each ray -> an image;
 * **line-integral error**: |sum of the estimates along the ray (step 1 voxel) - exact line
   integral of the shape along that ray| -> an image.  The exact integrals are analytic:
@@ -16,8 +18,18 @@ For a volume sampled from an analytic shape (:class:`renderer.phantoms.Sphere` o
   3-point Gauss-Legendre rule integrates exactly between its breakpoints.
 
 RMS and max are taken over the rays that carry at least one sample.  The same owned
-screen voxels are used for all methods, so the comparison is of the resampling only.
-numpy only.
+screen voxels are used for all methods (the kernel's ownership is checked against
+renderer.view.permute), so the comparison is of the resampling only.
+
+How the kernel's individual samples come out of a compositing kernel: the volume is cut
+into slabs one voxel thick across the object axis most aligned with the rays (the owned
+box ``[lo, hi)`` of a brick), so a ray meets only a few owned voxels of a slab (at most
+about 1 / |cos| + 1).  The data is premultiplied RGBA (value, 0, 0, alpha 1/2) and
+composited with the over operator, which weights the m-th sample of a ray by 2^-(m-1);
+early ray termination at alpha 1 - 0.75 * 2^-(i-1) stops each ray after its i-th sample, so
+i calls give the prefix sums and the i-th sample is 2^(i-1) times the difference of two of
+them.  The accumulator is float64 (the render path's is float32), so a sample comes back to
+within a few ulps of float64.
 """
 
 from __future__ import annotations
@@ -27,36 +39,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import multipass
+from ._kernels import raycast
+from .octree import disabled
 from .phantoms import Cube, Sphere, sphere_line_integral
 from .view import Geometry, View, make_geometry, permute, screen_to_data
+from .warp import FILTERS, screen_window
 
 METHODS = ("zoh", "trilinear", "multipass")
-
-
-def sample_zoh(vol: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """vol[z, y, x] at floor(p + 1/2) clamped into the volume; p [M, 3] (x, y, z)."""
-    n = np.array(vol.shape[::-1])
-    i = np.clip(np.floor(p + 0.5).astype(np.int64), 0, n - 1)
-    return vol[i[:, 2], i[:, 1], i[:, 0]].astype(np.float64)
-
-
-def sample_trilinear(vol: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Clamp-to-edge trilinear interpolation of vol[z, y, x] at p [M, 3] (x, y, z)."""
-    n = np.array(vol.shape[::-1])
-    d = vol.astype(np.float64)
-    x = np.clip(p, 0.0, n - 1.0)
-    i0 = np.minimum(np.floor(x).astype(np.int64), np.maximum(n - 2, 0))
-    f = x - i0
-    i1 = np.minimum(i0 + 1, n - 1)
-    out = np.zeros(len(p))
-    for cz in (0, 1):
-        iz, wz = (i1[:, 2], f[:, 2]) if cz else (i0[:, 2], 1.0 - f[:, 2])
-        for cy in (0, 1):
-            iy, wy = (i1[:, 1], f[:, 1]) if cy else (i0[:, 1], 1.0 - f[:, 1])
-            for cx in (0, 1):
-                ix, wx = (i1[:, 0], f[:, 0]) if cx else (i0[:, 0], 1.0 - f[:, 0])
-                out += wx * wy * wz * d[iz, iy, ix]
-    return out
 
 
 def owned_samples(geom: Geometry) -> tuple[np.ndarray, np.ndarray]:
@@ -66,6 +55,89 @@ def owned_samples(geom: Geometry) -> tuple[np.ndarray, np.ndarray]:
     q = np.stack([x, y, z], axis=-1).reshape(-1, 3)
     s = permute(geom, q)
     return s, screen_to_data(geom, s.astype(np.float64))
+
+
+def _composite(data4: np.ndarray, geom: Geometry, filt: int, lo, hi, ert: float):
+    """The shipped warp + composite kernel over the owned box [lo, hi), pre-classified
+    over operator, float64 accumulators.  Returns (acc [rows, cols, 4], zfirst, window, owned).
+
+    Called with the arguments renderer.warp.warp_composite passes (keep the two in step),
+    except the accumulator: that wrapper allocates float32, which would round each sample
+    to 2^-24 and make exactness (axis-aligned views, grid-aligned cube: 1e-9) unmeasurable.
+    """
+    r0, c0, rows, cols = screen_window(geom, lo, hi)
+    acc = np.zeros((rows, cols, 4), dtype=np.float64)
+    zf = np.empty((rows, cols), dtype=np.int32)
+    counts = np.zeros((rows, 3), dtype=np.int64)
+    t = disabled(4)
+    if rows and cols:
+        raycast.warp_composite(
+            data4, np.zeros(3), geom.shear_table, geom.o.astype(np.float64), geom.o_s.astype(np.float64),
+            geom.inv_affine, geom.virt_affine, np.asarray(lo, np.int64), np.asarray(hi, np.int64), float(geom.margin),
+            int(geom.ns[2]), int(filt), raycast.MODE_OVER_PRE, np.zeros((2, 4), np.float32), 0.0, 1.0, False,
+            np.zeros(3), 0.0, 0.0, 0.0, 1.0, float(ert),
+            False, t.empty, t.offsets, t.dims, int(t.leaf_size), t.homog, t.hconst,
+            int(r0), int(c0), acc, zf, counts,
+        )
+    return acc, zf, (r0, c0, rows, cols), int(counts[:, 0].sum())
+
+
+def kernel_samples(vol: np.ndarray, geom: Geometry, filter_name: str, s: np.ndarray | None = None) -> np.ndarray:
+    """The shipped kernel's sample (float64 [M]) at each owned screen voxel ``s`` [M, 3]
+    (default: :func:`owned_samples` order), filter ``"zoh"`` or ``"trilinear"``.
+
+    Raises RuntimeError if the kernel's ownership (which screen voxels of a ray it samples,
+    how many, the first screen z) differs from renderer.view.permute's.
+    """
+    vol = np.asarray(vol)
+    if not np.array_equal(geom.nv, np.array(vol.shape[::-1])):
+        raise ValueError("kernel samples are taken on isotropic volumes (the virtual grid is the data grid)")
+    filt = FILTERS[filter_name]
+    nx, ny, nz = (int(n) for n in geom.nv)
+    z, y, x = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing="ij")
+    q = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    s_all = permute(geom, q)
+    if s is not None and not np.array_equal(np.asarray(s), s_all):
+        raise ValueError("s must be owned_samples(geom)[0]")
+    data4 = np.zeros(vol.shape + (4,), dtype=np.float64)
+    data4[..., 0] = vol
+    data4[..., 3] = 0.5
+    j = int(np.argmax(np.abs(geom.R[2])))  # object axis most aligned with the rays
+    est = np.full(len(q), np.nan)
+    for k in range(int(geom.nv[j])):
+        lo = np.zeros(3, np.int64)
+        hi = geom.nv.astype(np.int64).copy()
+        lo[j], hi[j] = k, k + 1
+        idx = np.nonzero(q[:, j] == k)[0]
+        ss = s_all[idx]
+        r0, c0, rows, cols = screen_window(geom, lo, hi)
+        if idx.size and (ss[:, 1].min() < r0 or ss[:, 1].max() >= r0 + rows or ss[:, 0].min() < c0 or ss[:, 0].max() >= c0 + cols):
+            raise RuntimeError("an owned screen voxel lies outside the brick's screen window")
+        ray = (ss[:, 1] - r0) * cols + (ss[:, 0] - c0)
+        order = np.lexsort((ss[:, 2], ray))  # per ray, front to back
+        ray_sorted = ray[order]
+        first = np.r_[True, ray_sorted[1:] != ray_sorted[:-1]]
+        start = np.maximum.accumulate(np.where(first, np.arange(len(order)), 0))
+        rank = np.empty(len(order), np.int64)
+        rank[order] = np.arange(len(order)) - start
+        n_per_ray = np.bincount(ray, minlength=rows * cols)
+        zmin = np.full(rows * cols, raycast.ZNONE, np.int64)
+        np.minimum.at(zmin, ray, ss[:, 2])
+        prev = np.zeros(rows * cols)
+        deepest = int(rank.max()) + 1 if idx.size else 0
+        for i in range(1, deepest + 2):  # one call past the deepest: every ray composited whole
+            acc, zf, _, owned = _composite(data4, geom, filt, lo, hi, 1.0 - 0.75 * 0.5 ** (i - 1))
+            cur = acc[..., 0].reshape(-1)
+            m = rank == i - 1
+            est[idx[m]] = (cur[ray[m]] - prev[ray[m]]) * 2.0 ** (i - 1)
+            prev = cur
+        # the last call took every owned sample: its alpha is 1 - 2^-count on every ray
+        got_n = np.rint(-np.log2(np.maximum(1.0 - acc[..., 3].reshape(-1), 1e-300))).astype(np.int64)
+        if owned != idx.size or not np.array_equal(got_n, n_per_ray) or not np.array_equal(zf.reshape(-1).astype(np.int64), zmin):
+            raise RuntimeError(f"kernel ownership differs from renderer.view.permute in slab {k} of axis {j}")
+    if np.isnan(est).any():
+        raise RuntimeError("some owned voxels were not sampled")
+    return est
 
 
 def _ray_line(geom: Geometry, sx: np.ndarray, sy: np.ndarray):
@@ -153,10 +225,8 @@ def measure(shape, volume: np.ndarray, view: View, methods=METHODS) -> Accuracy:
     exact[ry, rx] = exact_line_integrals(shape, geom, rx, ry)
     point, line, stats = {}, {}, {}
     for m in methods:
-        if m == "zoh":
-            est = sample_zoh(vol, p)
-        elif m == "trilinear":
-            est = sample_trilinear(vol, p)
+        if m in ("zoh", "trilinear"):
+            est = kernel_samples(vol, geom, m, s)
         elif m == "multipass":
             M = multipass.rotate(vol, geom)
             est = M[s[:, 2], s[:, 1], s[:, 0]]

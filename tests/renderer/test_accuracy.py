@@ -12,15 +12,25 @@ of |estimate - exact value| at each owned sample's exact point); "line" = RMS ov
 the unit-step quadrature error common to all methods (0.02 rms for the sphere even at 90
 degrees, where all three methods are exact point by point).
 
-Bounds: every RMS below is asserted <= 1.1 x the value measured once with this code
-(numpy 2, float32 volumes), recorded in MEASURED as (point rms, line rms).
+The one-pass estimates are the shipped warp kernel's own samples (renderer.accuracy.
+kernel_samples); test_kernel_samples_equal_an_independent_sampler holds them to scipy's
+map_coordinates / explicit rounding (tests/reference.py) at the same points.
+
+Bounds are analytic, never numbers measured with this code (the earlier per-case RMS
+ceilings, "1.1 x the value measured once", are gone): per sample, a zoh estimate is a voxel
+value at distance |p - round(p)| from p and a trilinear one a convex combination of the
+cell's corners, so |estimate - f(p)| <= L |p - round(p)| (zoh) and <= L sqrt(sum_a f_a (1 -
+f_a)) (trilinear, f_a the cell fractions; Cauchy-Schwarz on the weights), with L the
+shape's Lipschitz constant (sphere: 1 / width in the Euclidean norm; cube: each ramp has
+slope <= 1 / width, so the L1 form sum_a |dp_a| and sum_a 2 f_a (1 - f_a)); and the error
+is exactly 0 where the whole stencil lies where the shape is constant.
 
 Findings the assertions pin down:
 * trilinear < zoh and trilinear < multipass for the point error in every case;
 * trilinear < zoh for line integrals in every case, and trilinear < multipass except for
   rotations about y: there both z-shears of the rotation (u = z) only move samples along
   the ray, which conserves every ray sum exactly, so the multipass line integral carries
-  the error of one 1-D pass only; measured the two are within 15 % (either can win);
+  the error of one 1-D pass only and either can win (no order is asserted there);
 * zoh vs multipass has no fixed order: for one-axis rotations multipass has the smaller
   point error, for generic three-axis views (9 passes) zoh is better, as in the paper.
 """
@@ -29,53 +39,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from renderer.view import screen_to_data
 import pytest
 from scipy import integrate
 
 from renderer import multipass
-from renderer.accuracy import exact_line_integrals, measure, owned_samples, sample_trilinear
+from renderer.accuracy import exact_line_integrals, kernel_samples, measure, owned_samples
 from renderer.phantoms import Cube, Sphere, cube, sphere
 from renderer.pipeline import RenderParams, render
-from renderer.view import View, make_geometry
+from renderer.view import View, make_geometry, screen_to_data
 from renderer.volume import Volume
+from tests import reference
 
 OFFSET = np.array([0.23, -0.17, 0.31])
 ABOUT_Y = (0, 30, 0)
 
-# (shape, n, angles): {method: (point rms, line rms)}, measured once
-MEASURED = {
-    ('sphere', 32, (30, 0, 0)): {'zoh': (0.4489, 0.2255), 'trilinear': (0.2461, 0.1017), 'multipass': (0.3344, 0.1592)},
-    ('sphere', 32, (0, 30, 0)): {'zoh': (0.4524, 0.2711), 'trilinear': (0.2488, 0.1028), 'multipass': (0.3170, 0.1042)},
-    ('sphere', 32, (0, 0, 30)): {'zoh': (0.6650, 0.6651), 'trilinear': (0.3539, 0.2084), 'multipass': (0.4489, 0.2632)},
-    ('sphere', 32, (20, 35, 50)): {'zoh': (0.5016, 0.1951), 'trilinear': (0.3109, 0.1453), 'multipass': (0.7020, 0.3434)},
-    ('sphere', 32, (100, -45, 170)): {'zoh': (0.5605, 0.2334), 'trilinear': (0.3261, 0.1543), 'multipass': (0.7632, 0.3777)},
-    ('sphere', 37, (30, 0, 0)): {'zoh': (0.4602, 0.2796), 'trilinear': (0.2518, 0.1060), 'multipass': (0.3545, 0.1612)},
-    ('sphere', 37, (0, 30, 0)): {'zoh': (0.4697, 0.2842), 'trilinear': (0.2568, 0.1062), 'multipass': (0.3423, 0.1205)},
-    ('sphere', 37, (0, 0, 30)): {'zoh': (0.7167, 0.7166), 'trilinear': (0.3555, 0.2037), 'multipass': (0.4660, 0.2622)},
-    ('sphere', 37, (20, 35, 50)): {'zoh': (0.5273, 0.1928), 'trilinear': (0.3242, 0.1518), 'multipass': (0.7282, 0.3512)},
-    ('sphere', 37, (100, -45, 170)): {'zoh': (0.5542, 0.2196), 'trilinear': (0.3305, 0.1524), 'multipass': (0.7822, 0.3772)},
-    ('sphere', 40, (30, 0, 0)): {'zoh': (0.4536, 0.2335), 'trilinear': (0.2597, 0.1086), 'multipass': (0.3584, 0.1639)},
-    ('sphere', 40, (0, 30, 0)): {'zoh': (0.4669, 0.2691), 'trilinear': (0.2564, 0.1063), 'multipass': (0.3307, 0.1159)},
-    ('sphere', 40, (0, 0, 30)): {'zoh': (0.6901, 0.6902), 'trilinear': (0.3621, 0.2009), 'multipass': (0.4633, 0.2555)},
-    ('sphere', 40, (20, 35, 50)): {'zoh': (0.5462, 0.1939), 'trilinear': (0.3197, 0.1483), 'multipass': (0.7310, 0.3511)},
-    ('sphere', 40, (100, -45, 170)): {'zoh': (0.5526, 0.2272), 'trilinear': (0.3314, 0.1555), 'multipass': (0.7873, 0.3782)},
-    ('cube', 32, (30, 0, 0)): {'zoh': (0.3809, 0.2314), 'trilinear': (0.2609, 0.0422), 'multipass': (0.3212, 0.0845)},
-    ('cube', 32, (0, 30, 0)): {'zoh': (0.3875, 0.2467), 'trilinear': (0.2535, 0.0409), 'multipass': (0.3140, 0.0361)},
-    ('cube', 32, (0, 0, 30)): {'zoh': (1.1505, 1.1505), 'trilinear': (0.6498, 0.6498), 'multipass': (0.7426, 0.7426)},
-    ('cube', 32, (20, 35, 50)): {'zoh': (0.4918, 0.1689), 'trilinear': (0.3274, 0.0789), 'multipass': (0.6821, 0.1994)},
-    ('cube', 32, (100, -45, 170)): {'zoh': (0.5574, 0.2039), 'trilinear': (0.3712, 0.1484), 'multipass': (0.7931, 0.3242)},
-    ('cube', 37, (30, 0, 0)): {'zoh': (0.3966, 0.1953), 'trilinear': (0.2669, 0.0318), 'multipass': (0.3424, 0.0664)},
-    ('cube', 37, (0, 30, 0)): {'zoh': (0.4058, 0.2001), 'trilinear': (0.2996, 0.0374), 'multipass': (0.3663, 0.0424)},
-    ('cube', 37, (0, 0, 30)): {'zoh': (1.1582, 1.1582), 'trilinear': (0.5898, 0.5898), 'multipass': (0.7366, 0.7366)},
-    ('cube', 37, (20, 35, 50)): {'zoh': (0.4976, 0.1621), 'trilinear': (0.3304, 0.0640), 'multipass': (0.7033, 0.1839)},
-    ('cube', 37, (100, -45, 170)): {'zoh': (0.5871, 0.2131), 'trilinear': (0.3979, 0.1658), 'multipass': (0.8085, 0.3324)},
-    ('cube', 40, (30, 0, 0)): {'zoh': (0.3860, 0.1969), 'trilinear': (0.2574, 0.0384), 'multipass': (0.3211, 0.0737)},
-    ('cube', 40, (0, 30, 0)): {'zoh': (0.3844, 0.1945), 'trilinear': (0.2529, 0.0414), 'multipass': (0.3174, 0.0411)},
-    ('cube', 40, (0, 0, 30)): {'zoh': (1.2742, 1.2742), 'trilinear': (0.7297, 0.7297), 'multipass': (0.8386, 0.8386)},
-    ('cube', 40, (20, 35, 50)): {'zoh': (0.4888, 0.1724), 'trilinear': (0.3315, 0.0718), 'multipass': (0.6904, 0.1790)},
-    ('cube', 40, (100, -45, 170)): {'zoh': (0.5892, 0.1825), 'trilinear': (0.3695, 0.1301), 'multipass': (0.7980, 0.2977)},
-}
+VIEWS = [(30, 0, 0), (0, 30, 0), (0, 0, 30), (20, 35, 50), (100, -45, 170)]
+#: (shape, n, angles)
+CASES = [(name, n, angles) for name in ("sphere", "cube") for n in (32, 37, 40) for angles in VIEWS]
 
 
 def make_shape(name: str, n: int):
@@ -83,7 +63,7 @@ def make_shape(name: str, n: int):
     return Sphere(c, 0.35 * n) if name == "sphere" else Cube(c, 0.25 * n + 0.3)
 
 
-@pytest.mark.parametrize("key", list(MEASURED), ids=lambda k: f"{k[0]}{k[1]}-{k[2]}")
+@pytest.mark.parametrize("key", CASES, ids=lambda k: f"{k[0]}{k[1]}-{k[2]}")
 def test_fig2_errors(key):
     name, n, angles = key
     shp = make_shape(name, n)
@@ -94,14 +74,72 @@ def test_fig2_errors(key):
     assert tri["point_rms"] < zoh["point_rms"]
     assert tri["point_rms"] < mp["point_rms"]
     assert tri["line_rms"] < zoh["line_rms"]
-    if angles == ABOUT_Y:
-        assert abs(tri["line_rms"] / mp["line_rms"] - 1.0) < 0.15
-    else:
+    if angles != ABOUT_Y:
         assert tri["line_rms"] < mp["line_rms"]
-    for m, (p_rms, l_rms) in MEASURED[key].items():
-        assert st[m]["point_rms"] <= 1.1 * p_rms, m
-        assert st[m]["line_rms"] <= 1.1 * l_rms, m
-        assert st[m]["point_rms"] > 0.0 and st[m]["line_rms"] > 0.0
+    for m in st:
+        assert st[m]["point_rms"] > 0.0 and st[m]["line_rms"] > 0.0, m
+
+
+def _lipschitz_bound(shape, p: np.ndarray, filt: str, n: int) -> np.ndarray:
+    """Analytic bound on |estimate - shape.value(p)| per sample (see the module docstring)."""
+    x = np.clip(p, 0.0, n - 1.0)  # clamp-to-edge: the shapes are 0 well inside the faces
+    if filt == "zoh":
+        d = np.abs(x - np.clip(np.floor(x + 0.5), 0, n - 1))
+        per_axis_l1, l2sq = d, d * d
+    else:
+        f = x - np.floor(x)
+        per_axis_l1, l2sq = 2.0 * f * (1.0 - f), f * (1.0 - f)
+    if isinstance(shape, Sphere):
+        return np.sqrt(l2sq.sum(-1)) / shape.width
+    return per_axis_l1.sum(-1) / shape.width
+
+
+def _constant_there(shape, p: np.ndarray, reach: float) -> np.ndarray:
+    """Samples whose every stencil voxel (within ``reach`` of p) and p itself lie where the
+    shape is constant (0 or 1), so that any correct sampler is exact there."""
+    c = np.asarray(shape.centre)
+    if isinstance(shape, Sphere):
+        r = np.linalg.norm(p - c, axis=-1)
+        return (r + reach < shape.radius - shape.width / 2.0) | (r - reach > shape.radius + shape.width / 2.0)
+    d = np.abs(p - c)
+    inside = np.all(d + reach < shape.half - shape.width / 2.0, axis=-1)
+    outside = np.any(d - reach > shape.half + shape.width / 2.0, axis=-1)
+    return inside | outside
+
+
+@pytest.mark.parametrize("filt", ["zoh", "trilinear"])
+@pytest.mark.parametrize("key", CASES, ids=lambda k: f"{k[0]}{k[1]}-{k[2]}")
+def test_kernel_samples_within_analytic_bounds(key, filt):
+    name, n, angles = key
+    shp = make_shape(name, n)
+    vol = shp.volume((n, n, n))  # float32: voxel values within 2^-25 of the exact ones
+    geom = make_geometry(vol.shape, View(*angles))
+    s, p = owned_samples(geom)
+    err = np.abs(kernel_samples(vol, geom, filt, s) - shp.value(p))
+    bound = _lipschitz_bound(shp, p, filt, n)
+    assert np.all(err <= bound + 1e-7), (float((err - bound).max()), int((err > bound + 1e-7).sum()))
+    flat = _constant_there(shp, p, 0.5 * np.sqrt(3.0) if filt == "zoh" else np.sqrt(3.0))
+    assert flat.sum() > 0.5 * len(p)  # most samples are far from the surface ...
+    # ... and exact there: zoh reads one voxel (0 or 1 exactly); trilinear's eight weights
+    # sum to 1 only up to float64 rounding (a few 1e-16)
+    assert np.all(err[flat] == 0.0) if filt == "zoh" else np.all(err[flat] <= 1e-12)
+    assert err.max() > 0.05  # near the surface the estimates do err: the bound is not vacuous here
+
+
+@pytest.mark.parametrize("angles", [(20, 35, 50), (100, -45, 170), (-150, 100, 200), (0, 0, 30)])
+def test_kernel_samples_equal_an_independent_sampler(angles):
+    """kernel_samples takes each sample out of the compositing kernel by prefix sums; it must
+    give scipy's map_coordinates (trilinear) / explicit rounding (zoh) at the same points."""
+    rng = np.random.default_rng(5)
+    iso = rng.random((13, 13, 13)).astype(np.float32) * 4.0 - 1.0  # values of both signs, no structure
+    geom = make_geometry(iso.shape, View(*angles))
+    s, p = owned_samples(geom)
+    assert np.abs(kernel_samples(iso, geom, "trilinear", s) - reference.trilinear(iso[..., None], p)[:, 0]).max() < 1e-12
+    zoh = kernel_samples(iso, geom, "zoh", s)
+    want = reference.nearest(iso[..., None], p)[:, 0]
+    # a point exactly between two voxels (sin 30 = 1/2 makes many) rounds by evaluation order
+    tie = np.any(np.abs(np.abs(p - np.floor(p)) - 0.5) < 1e-9, axis=-1)
+    assert np.array_equal(zoh[~tie], want[~tie]) and (~tie).mean() > 0.8
 
 
 @pytest.mark.parametrize("angles", [(0, 0, 0), (90, 0, 0), (90, 180, -90), (-90, 90, 180)])
@@ -179,8 +217,10 @@ def test_multipass_is_exact_for_linear_fields(angles):
 
 
 def test_multipass_smooth_field_close_to_trilinear():
-    """On a smooth Gaussian (sigma 5) multipass and one-pass trilinear agree to a few 1e-2
-    in the interior; multipass is the worse of the two (measured 0.034 vs 0.014 max)."""
+    """On a smooth Gaussian (sigma 5) in the interior: the kernel's trilinear samples obey the
+    tensor-product interpolation bound (h^2 / 8) sum_a max |d^2 f / dx_a^2| <= 3 / (8 sigma^2)
+    = 0.015 (|d^2 f / dx_a^2| <= f / sigma^2 <= 1 / sigma^2), and multipass (nine compounded
+    1-D passes, each with an error of the same order) is the worse of the two."""
     shape = (20, 33, 27)
     z, y, x = np.meshgrid(*(np.arange(k) for k in shape), indexing="ij")
     c = np.array([13.3, 16.1, 9.7])
@@ -191,8 +231,10 @@ def test_multipass_smooth_field_close_to_trilinear():
     s, p = owned_samples(geom)
     inner = np.all((p > 1) & (p < np.array(shape[::-1]) - 2), -1)
     e_mp = np.abs(M[s[:, 2], s[:, 1], s[:, 0]] - f(p))[inner].max()
-    e_tri = np.abs(sample_trilinear(vol, p) - f(p))[inner].max()
-    assert e_tri < e_mp < 0.04
+    e_tri = np.abs(kernel_samples(vol, geom, "trilinear", s) - f(p))[inner].max()
+    sigma2 = 25.0  # exp(-r^2 / 50) = exp(-r^2 / (2 sigma^2))
+    assert e_tri <= 3.0 / (8.0 * sigma2)
+    assert e_tri < e_mp
 
 
 @pytest.mark.nojit
