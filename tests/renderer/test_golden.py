@@ -92,6 +92,10 @@ CASES = [
 
 @lru_cache(maxsize=None)
 def _volume(name: str) -> Volume:
+    return _load(name)
+
+
+def _load(name: str) -> Volume:
     if name == "head":
         from server.volumes import builtin_head
 
@@ -103,9 +107,10 @@ def _volume(name: str) -> Volume:
     raise KeyError(name)
 
 
-def picture(case: Case, params: RenderParams | None = None) -> np.ndarray:
+def picture(case: Case, params: RenderParams | None = None, backend: str = "numba") -> np.ndarray:
     """The case's served 8-bit picture, decoded: uint8 [rows, cols] (grey) or [rows, cols, 3]."""
-    res = render(_volume(case.volume), params or case.params)
+    vol = _volume(case.volume) if backend == "numba" else _load(case.volume)  # fresh caches
+    res = render(vol, params or case.params, backend=backend)
     png = encode(res.image, "png", SIZE)
     return np.asarray(Image.open(io.BytesIO(png)))
 
@@ -123,9 +128,9 @@ def within(got: np.ndarray, want: np.ndarray) -> bool:
     return mx <= MAX_ABS and rms <= MAX_RMS
 
 
-def artefact_dir(request) -> Path:
+def artefact_dir(tmp_path_factory) -> Path:
     env = os.environ.get("PERMWEB_TEST_ARTIFACTS")
-    base = Path(env) if env else request.config._tmp_path_factory.getbasetemp()  # noqa: SLF001
+    base = Path(env) if env else tmp_path_factory.getbasetemp()
     d = base / "golden-diffs"
     d.mkdir(parents=True, exist_ok=True)
     return d
@@ -145,7 +150,7 @@ def write_diff(d: Path, name: str, got: np.ndarray, want: np.ndarray) -> list[Pa
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
-def test_golden(case, regenerate_golden, request):
+def test_golden(case, regenerate_golden, tmp_path_factory):
     got = picture(case)
     path = GOLDEN_DIR / f"{case.name}.png"
     if regenerate_golden:
@@ -158,7 +163,7 @@ def test_golden(case, regenerate_golden, request):
     mx, rms = compare(got, want)
     print(f"{case.name}: max {mx}, rms {rms:.4f} (8-bit levels; tolerance max {MAX_ABS}, rms {MAX_RMS})")
     if not (mx <= MAX_ABS and rms <= MAX_RMS):
-        files = write_diff(artefact_dir(request), case.name, got, want)
+        files = write_diff(artefact_dir(tmp_path_factory), case.name, got, want)
         shape = "" if got.shape == want.shape else f" (shape {got.shape} vs golden {want.shape})"
         pytest.fail(
             f"{case.name} differs from {path}{shape}: max {mx} levels (tolerance {MAX_ABS}), rms {rms:.3f} "
@@ -200,3 +205,14 @@ def test_tolerance_catches_a_change_of_look(name, change):
     mx, rms = compare(other, want)
     print(f"{name} with {change}: max {mx}, rms {rms:.3f}")
     assert not within(other, want), (name, change, mx, rms)  # ... and a small change of look does not
+
+
+@pytest.mark.parametrize("name", ["phantom_ct_bone_shaded_oblique", "phantom_ct_soft_tissue_post_zoh", "head_mip",
+                                  "head_mri_brain_post_zoh"])
+def test_numpy_twins_match_the_goldens(name):
+    """The plain-numpy twins of every kernel (another evaluation order, float64 throughout)
+    stay within the tolerance: what it must absorb, an equivalent kernel, it does."""
+    case = next(c for c in CASES if c.name == name)
+    want = np.asarray(Image.open(GOLDEN_DIR / f"{name}.png"))
+    got = picture(case, backend="numpy")
+    assert within(got, want), compare(got, want)
