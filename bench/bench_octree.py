@@ -57,7 +57,8 @@ def build_ms(vol: Volume, params: RenderParams, threshold: float, reps: int = 3)
     ms, tree = [], None
     for _ in range(reps):
         t0 = time.perf_counter()
-        tree = octree_mod.build(plan.data4, threshold, pre, plan.lut, plan.lut_lo, plan.lut_scale)
+        tree = octree_mod.build(plan.data4, threshold, pre, plan.lut, plan.lut_lo, plan.lut_scale,
+                                vtab=plan.vtab, vbase=plan.vbase)
         ms.append((time.perf_counter() - t0) * 1e3)
     return median(ms), tree.empty_fraction
 

@@ -40,10 +40,9 @@ import numpy as np
 
 from . import multipass
 from ._kernels import raycast
-from .octree import disabled
 from .phantoms import Cube, Sphere, sphere_line_integral
 from .view import Geometry, View, make_geometry, permute, screen_to_data
-from .warp import FILTERS, screen_window
+from .warp import FILTERS, screen_window, warp_composite
 
 METHODS = ("zoh", "trilinear", "multipass")
 
@@ -61,25 +60,12 @@ def _composite(data4: np.ndarray, geom: Geometry, filt: int, lo, hi, ert: float)
     """The shipped warp + composite kernel over the owned box [lo, hi), pre-classified
     over operator, float64 accumulators.  Returns (acc [rows, cols, 4], zfirst, window, owned).
 
-    Called with the arguments renderer.warp.warp_composite passes (keep the two in step),
-    except the accumulator: that wrapper allocates float32, which would round each sample
-    to 2^-24 and make exactness (axis-aligned views, grid-aligned cube: 1e-9) unmeasurable.
+    float64 accumulators: float32 would round each sample to 2^-24 and make exactness
+    (axis-aligned views, grid-aligned cube: 1e-9) unmeasurable.
     """
-    r0, c0, rows, cols = screen_window(geom, lo, hi)
-    acc = np.zeros((rows, cols, 4), dtype=np.float64)
-    zf = np.empty((rows, cols), dtype=np.int32)
-    counts = np.zeros((rows, 3), dtype=np.int64)
-    t = disabled(4)
-    if rows and cols:
-        raycast.warp_composite(
-            data4, np.zeros(3), geom.shear_table, geom.o.astype(np.float64), geom.o_s.astype(np.float64),
-            geom.inv_affine, geom.virt_affine, np.asarray(lo, np.int64), np.asarray(hi, np.int64), float(geom.margin),
-            int(geom.ns[2]), int(filt), raycast.MODE_OVER_PRE, np.zeros((2, 4), np.float32), 0.0, 1.0, False,
-            np.zeros(3), 0.0, 0.0, 0.0, 1.0, float(ert),
-            False, t.empty, t.offsets, t.dims, int(t.leaf_size), t.homog, t.hconst,
-            int(r0), int(c0), acc, zf, counts,
-        )
-    return acc, zf, (r0, c0, rows, cols), int(counts[:, 0].sum())
+    sub = warp_composite(data4, geom, raycast.MODE_OVER_PRE, filt, lo=lo, hi=hi, ert=ert, acc_dtype=np.float64)
+    rows, cols = sub.shape
+    return sub.acc, sub.zfirst, (sub.row0, sub.col0, rows, cols), sub.owned
 
 
 def kernel_samples(vol: np.ndarray, geom: Geometry, filter_name: str, s: np.ndarray | None = None) -> np.ndarray:

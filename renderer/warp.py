@@ -78,6 +78,7 @@ def warp_composite(
     vbase: int = 0,
     quant=None,
     stab=None,
+    acc_dtype=np.float32,
 ) -> Subframe:
     """Warp + composite the owned virtual box [lo, hi) (default: the whole volume).
 
@@ -89,13 +90,14 @@ def warp_composite(
     scalar ``data4`` (C = 1) per corner; ``quant`` the :class:`renderer.normals.Quantised`
     gradients over ``data4`` and ``stab`` float32 [N, 2] this frame's shading table per code
     (pre-classification; post-classification rebuilds the gradients from ``quant``).  The kernel's parameters are documented in
-    :func:`renderer._kernels.raycast.warp_composite`.
+    :func:`renderer._kernels.raycast.warp_composite`.  ``acc_dtype``: float32 for images;
+    float64 where single samples are measured (renderer.accuracy).
     """
 
     lo = np.zeros(3, np.int64) if lo is None else np.asarray(lo, dtype=np.int64)
     hi = geom.nv.astype(np.int64) if hi is None else np.asarray(hi, dtype=np.int64)
     r0, c0, rows, cols = screen_window(geom, lo, hi) if window is None else window
-    acc = np.zeros((rows, cols, 4), dtype=np.float32)
+    acc = np.zeros((rows, cols, 4), dtype=acc_dtype)
     zf = np.empty((rows, cols), dtype=np.int32)
     counts = np.zeros((rows, 3), dtype=np.int64)
     use_tree = tree is not None
