@@ -22,7 +22,7 @@ docker-compose services and the tests agree on names and defaults:
                           $XDG_CACHE_HOME/permweb/volumes, i.e. ~/.cache/permweb/volumes); the
                           web tier writes there, the render server reads there, nothing else
   PERMWEB_MAX_UPLOAD_BYTES  largest upload (all files of one upload together; 413 past it), 1 GiB
-  PERMWEB_MAX_VOXELS      largest volume a reader accepts (checked from the header), 64 Mi voxels
+  PERMWEB_MAX_VOXELS      largest volume a reader accepts (checked from the header), 512 Mi voxels
   PERMWEB_INGEST_TIMEOUT  seconds the render server's reader helper may take for one upload
   PERMWEB_CALIBRATION_FRAMES  timed frames per candidate setting in quality=auto calibration (3)
   PERMWEB_CALIBRATION_ANGLES  view angles per calibration, 1 or 2 (2)

@@ -199,9 +199,10 @@ def _warm_volume(dtype: np.dtype):
 
 
 def _variants() -> list[dict]:
-    """The parameter sets, beyond the defaults, that reach kernels behind a switch: the
-    octree's leaping kernels (``octree="on"``; composite mode only)."""
-    return [{}, {"octree": "on"}]
+    """The parameter sets, beyond the defaults, that reach another compiled specialisation
+    of a kernel (numba compiles per argument type, not per value): exact normals put a
+    float32 gradient (post) or a shaded classified volume (pre) into the warp."""
+    return [{}, {"normals": "exact"}]
 
 
 def warm_up(volumes: dict, bricks: bool = False) -> float:

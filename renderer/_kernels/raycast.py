@@ -320,7 +320,7 @@ def warp_composite(
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, normals, gmag, ntab, mtab, stab,
     shading, light, ka, kd, ks, shininess, ert,
     use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, pyr_empty, pyr_min, pyr_max,
-    row0, col0, out, zfirst, counts,
+    row0, col0, out, zfirst, counts, nthreads,
 ):
     """Render the rays of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
     y = row0 + r); see the module docstring.
@@ -381,6 +381,8 @@ def warp_composite(
     out : float32 [rows, cols, 4]; zfirst : int32 [rows, cols]; counts : int64 [rows, 3]
         Accumulators, first owned z, and per row (samples taken, screen voxels visited,
         screen voxels leapt over).
+    nthreads : int
+        numba's thread count (``numba.get_num_threads()``), for the round-robin rows.
     """
     rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
@@ -404,7 +406,14 @@ def warp_composite(
     nlev = pyr_dims.shape[0]
     idpx, idpy, idpz = _inverse(inv_affine[0, 2]), _inverse(inv_affine[1, 2]), _inverse(inv_affine[2, 2])
     zmax = ns_z - 1.0
-    for r in prange(rows):
+    # Rows are dealt out round-robin: numba's static schedule gives each thread one
+    # contiguous block of the prange, and a block of slots j maps to rows t, t + T, ...,
+    # so every thread gets rows from the whole window (the middle rows cost the most).
+    per = (rows + nthreads - 1) // nthreads
+    for j in prange(per * nthreads):
+        r = (j % per) * nthreads + j // per
+        if r >= rows:
+            continue
         sy = row0 + r
         buf = np.zeros(4, dtype=np.float64)
         rgba = np.zeros(4, dtype=np.float64)

@@ -10,8 +10,8 @@ import numpy as np
 
 from renderer.volume import Volume
 
-#: Default voxel limit (64 Mi voxels, e.g. 512 x 512 x 256).  Callers pass their configured limit.
-DEFAULT_MAX_VOXELS = 1 << 26
+#: Default voxel limit (512 Mi voxels: a 512 x 512 x 2048 CT; 1 GiB as uint16).  Callers pass their configured limit.
+DEFAULT_MAX_VOXELS = 1 << 29
 
 FORMATS = ("nifti", "nrrd", "dicom", "npy", "raw")
 
