@@ -54,7 +54,9 @@ def encode(rgba: np.ndarray, fmt: str = "png", size: int | None = None, grey: bo
     img = to_pil(rgba, size, grey)
     buf = io.BytesIO()
     if fmt == "png":
-        img.save(buf, format="PNG", optimize=False, compress_level=6)
+        # zlib level 1: about 6 % larger than level 6 for a 256^2 render, several ms faster,
+        # which is most of the service overhead beside the render (docs/performance.md)
+        img.save(buf, format="PNG", optimize=False, compress_level=1)
     elif img.mode == "L":
         p = Image.frombytes("P", img.size, img.tobytes())
         p.putpalette(_GREY_PALETTE)

@@ -47,7 +47,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .shading import lut_lookup, shade_factor
+from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
 
 MODE_OVER_PRE = 0
 MODE_OVER_POST = 1
@@ -117,34 +117,50 @@ def _tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, 
 
 
 @njit(inline="always")
-def _shaded(vtab, stab, normals, k, z, y, x, c):
-    """Channel c of the shaded premultiplied colour of voxel (z, y, x) whose value row is k."""
+def _rgb(vtab, k):
+    return np.float64(vtab[k, 0]), np.float64(vtab[k, 1]), np.float64(vtab[k, 2])
+
+
+@njit(inline="always")
+def _shaded_rgb(vtab, stab, normals, k, z, y, x):
+    """The shaded premultiplied colour of voxel (z, y, x) whose value row is k: each channel
+    ``min(c * (ka + kd |N.L|) + a * ks |N.L|^p, a)`` from this frame's table of its code."""
     a = np.float64(vtab[k, 3])
-    if c == 3:
-        return a
     n = normals[z, y, x]
-    v = np.float64(vtab[k, c]) * np.float64(stab[n, 0]) + a * np.float64(stab[n, 1])
-    return v if v < a else a
+    f = np.float64(stab[n, 0])
+    sp = a * np.float64(stab[n, 1])
+    r = np.float64(vtab[k, 0]) * f + sp
+    g = np.float64(vtab[k, 1]) * f + sp
+    b = np.float64(vtab[k, 2]) * f + sp
+    return (r if r < a else a), (g if g < a else a), (b if b < a else a)
 
 
 @njit(inline="always")
-def _corner(data, vtab, vbase, stab, normals, shade_corners, z, y, x, c):
-    """Channel c of the classified (and, if asked, shaded) voxel (z, y, x) of scalar data."""
-    k = int(data[z, y, x, 0]) - vbase
-    if shade_corners:
-        return _shaded(vtab, stab, normals, k, z, y, x, c)
-    return vtab[k, c]
+def _gradient(ntab, mtab, normals, gmag, z, y, x):
+    """The gradient rebuilt from voxel (z, y, x)'s direction and length codes."""
+    n = normals[z, y, x]
+    m = np.float64(mtab[gmag[z, y, x]])
+    return np.float64(ntab[n, 0]) * m, np.float64(ntab[n, 1]) * m, np.float64(ntab[n, 2]) * m
 
 
 @njit(inline="always")
-def sample(data, px, py, pz, filt, ch, buf, alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
+def _tri_ch(data, c, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
+    return _tri(
+        data[z0, y0, x0, c], data[z0, y0, x1, c], data[z0, y1, x0, c], data[z0, y1, x1, c],
+        data[z1, y0, x0, c], data[z1, y0, x1, c], data[z1, y1, x0, c], data[z1, y1, x1, c],
+        gx, fx, w00, w01, w10, w11,
+    )
+
+
+@njit(inline="always")
+def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
            table_mode, shade_corners):
-    """Sample data[z, y, x, :] at data index (px, py, pz) into ``buf``.
+    """Sample data[z, y, x, :] at data index (px, py, pz); returns 4 float64 channels.
 
     ``table_mode`` 0: ``ch`` (1 or 4) channels as stored; 1: the 4 premultiplied channels of
     integer scalars classified per corner through ``vtab`` (shaded per corner if
-    ``shade_corners``); 2: the scalar in buf[0] and, in buf[1:4], the interpolated gradient
-    of the corners' quantised gradients (direction ``ntab[normals]``, length ``mtab[gmag]``).
+    ``shade_corners``); 2: the scalar and the interpolated gradient of the corners'
+    quantised gradients (direction ``ntab[normals]``, length ``mtab[gmag]``).
     ``alpha_first`` (premultiplied RGBA): alpha is sampled first and, where it is 0, the
     colours are not read: non-negative weights make them exactly 0 too.
     """
@@ -154,21 +170,20 @@ def sample(data, px, py, pz, filt, ch, buf, alpha_first, vtab, vbase, stab, norm
         iy = _nearest(py, ny)
         iz = _nearest(pz, nz)
         if table_mode == 1:
-            for c in range(4):
-                buf[c] = _corner(data, vtab, vbase, stab, normals, shade_corners, iz, iy, ix, c)
-            return
-        buf[0] = data[iz, iy, ix, 0]
+            k = int(data[iz, iy, ix, 0]) - vbase
+            a = np.float64(vtab[k, 3])
+            if shade_corners:
+                r, g, b = _shaded_rgb(vtab, stab, normals, k, iz, iy, ix)
+            else:
+                r, g, b = _rgb(vtab, k)
+            return r, g, b, a
+        v0 = np.float64(data[iz, iy, ix, 0])
         if table_mode == 2:
-            n = normals[iz, iy, ix]
-            m = np.float64(mtab[gmag[iz, iy, ix]])
-            for c in range(3):
-                buf[1 + c] = ntab[n, c] * m
-            return
+            gx_, gy_, gz_ = _gradient(ntab, mtab, normals, gmag, iz, iy, ix)
+            return v0, gx_, gy_, gz_
         if ch == 4:
-            buf[1] = data[iz, iy, ix, 1]
-            buf[2] = data[iz, iy, ix, 2]
-            buf[3] = data[iz, iy, ix, 3]
-        return
+            return v0, np.float64(data[iz, iy, ix, 1]), np.float64(data[iz, iy, ix, 2]), np.float64(data[iz, iy, ix, 3])
+        return v0, 0.0, 0.0, 0.0
     x0, x1, fx = _axis(px, nx)
     y0, y1, fy = _axis(py, ny)
     z0, z1, fz = _axis(pz, nz)
@@ -186,69 +201,58 @@ def sample(data, px, py, pz, filt, ch, buf, alpha_first, vtab, vbase, stab, norm
         k101 = int(data[z1, y0, x1, 0]) - vbase
         k110 = int(data[z1, y1, x0, 0]) - vbase
         k111 = int(data[z1, y1, x1, 0]) - vbase
-        buf[3] = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
-                      vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
-        if buf[3] <= 0.0:
-            buf[0] = 0.0
-            buf[1] = 0.0
-            buf[2] = 0.0
-            return
+        a = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
+                 vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
+        if a <= 0.0:
+            return 0.0, 0.0, 0.0, a
         if shade_corners:
-            for c in range(3):
-                buf[c] = _tri(
-                    _shaded(vtab, stab, normals, k000, z0, y0, x0, c), _shaded(vtab, stab, normals, k001, z0, y0, x1, c),
-                    _shaded(vtab, stab, normals, k010, z0, y1, x0, c), _shaded(vtab, stab, normals, k011, z0, y1, x1, c),
-                    _shaded(vtab, stab, normals, k100, z1, y0, x0, c), _shaded(vtab, stab, normals, k101, z1, y0, x1, c),
-                    _shaded(vtab, stab, normals, k110, z1, y1, x0, c), _shaded(vtab, stab, normals, k111, z1, y1, x1, c),
-                    gx, fx, w00, w01, w10, w11,
-                )
-            return
-        for c in range(3):
-            buf[c] = _tri(vtab[k000, c], vtab[k001, c], vtab[k010, c], vtab[k011, c],
-                          vtab[k100, c], vtab[k101, c], vtab[k110, c], vtab[k111, c], gx, fx, w00, w01, w10, w11)
-        return
+            r000, g000, b000 = _shaded_rgb(vtab, stab, normals, k000, z0, y0, x0)
+            r001, g001, b001 = _shaded_rgb(vtab, stab, normals, k001, z0, y0, x1)
+            r010, g010, b010 = _shaded_rgb(vtab, stab, normals, k010, z0, y1, x0)
+            r011, g011, b011 = _shaded_rgb(vtab, stab, normals, k011, z0, y1, x1)
+            r100, g100, b100 = _shaded_rgb(vtab, stab, normals, k100, z1, y0, x0)
+            r101, g101, b101 = _shaded_rgb(vtab, stab, normals, k101, z1, y0, x1)
+            r110, g110, b110 = _shaded_rgb(vtab, stab, normals, k110, z1, y1, x0)
+            r111, g111, b111 = _shaded_rgb(vtab, stab, normals, k111, z1, y1, x1)
+        else:
+            r000, g000, b000 = _rgb(vtab, k000)
+            r001, g001, b001 = _rgb(vtab, k001)
+            r010, g010, b010 = _rgb(vtab, k010)
+            r011, g011, b011 = _rgb(vtab, k011)
+            r100, g100, b100 = _rgb(vtab, k100)
+            r101, g101, b101 = _rgb(vtab, k101)
+            r110, g110, b110 = _rgb(vtab, k110)
+            r111, g111, b111 = _rgb(vtab, k111)
+        return (
+            _tri(r000, r001, r010, r011, r100, r101, r110, r111, gx, fx, w00, w01, w10, w11),
+            _tri(g000, g001, g010, g011, g100, g101, g110, g111, gx, fx, w00, w01, w10, w11),
+            _tri(b000, b001, b010, b011, b100, b101, b110, b111, gx, fx, w00, w01, w10, w11),
+            a,
+        )
     if ch == 1 or table_mode == 2:
-        buf[0] = _tri(
-            data[z0, y0, x0, 0], data[z0, y0, x1, 0], data[z0, y1, x0, 0], data[z0, y1, x1, 0],
-            data[z1, y0, x0, 0], data[z1, y0, x1, 0], data[z1, y1, x0, 0], data[z1, y1, x1, 0],
-            gx, fx, w00, w01, w10, w11,
+        v0 = _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
+        if table_mode != 2:
+            return v0, 0.0, 0.0, 0.0
+        ux000, uy000, uz000 = _gradient(ntab, mtab, normals, gmag, z0, y0, x0)
+        ux001, uy001, uz001 = _gradient(ntab, mtab, normals, gmag, z0, y0, x1)
+        ux010, uy010, uz010 = _gradient(ntab, mtab, normals, gmag, z0, y1, x0)
+        ux011, uy011, uz011 = _gradient(ntab, mtab, normals, gmag, z0, y1, x1)
+        ux100, uy100, uz100 = _gradient(ntab, mtab, normals, gmag, z1, y0, x0)
+        ux101, uy101, uz101 = _gradient(ntab, mtab, normals, gmag, z1, y0, x1)
+        ux110, uy110, uz110 = _gradient(ntab, mtab, normals, gmag, z1, y1, x0)
+        ux111, uy111, uz111 = _gradient(ntab, mtab, normals, gmag, z1, y1, x1)
+        return (
+            v0,
+            _tri(ux000, ux001, ux010, ux011, ux100, ux101, ux110, ux111, gx, fx, w00, w01, w10, w11),
+            _tri(uy000, uy001, uy010, uy011, uy100, uy101, uy110, uy111, gx, fx, w00, w01, w10, w11),
+            _tri(uz000, uz001, uz010, uz011, uz100, uz101, uz110, uz111, gx, fx, w00, w01, w10, w11),
         )
-        if table_mode == 2:
-            n000, m000 = normals[z0, y0, x0], np.float64(mtab[gmag[z0, y0, x0]])
-            n001, m001 = normals[z0, y0, x1], np.float64(mtab[gmag[z0, y0, x1]])
-            n010, m010 = normals[z0, y1, x0], np.float64(mtab[gmag[z0, y1, x0]])
-            n011, m011 = normals[z0, y1, x1], np.float64(mtab[gmag[z0, y1, x1]])
-            n100, m100 = normals[z1, y0, x0], np.float64(mtab[gmag[z1, y0, x0]])
-            n101, m101 = normals[z1, y0, x1], np.float64(mtab[gmag[z1, y0, x1]])
-            n110, m110 = normals[z1, y1, x0], np.float64(mtab[gmag[z1, y1, x0]])
-            n111, m111 = normals[z1, y1, x1], np.float64(mtab[gmag[z1, y1, x1]])
-            for c in range(3):
-                buf[1 + c] = _tri(
-                    ntab[n000, c] * m000, ntab[n001, c] * m001, ntab[n010, c] * m010, ntab[n011, c] * m011,
-                    ntab[n100, c] * m100, ntab[n101, c] * m101, ntab[n110, c] * m110, ntab[n111, c] * m111,
-                    gx, fx, w00, w01, w10, w11,
-                )
-        return
-    if alpha_first:
-        buf[3] = _tri(
-            data[z0, y0, x0, 3], data[z0, y0, x1, 3], data[z0, y1, x0, 3], data[z0, y1, x1, 3],
-            data[z1, y0, x0, 3], data[z1, y0, x1, 3], data[z1, y1, x0, 3], data[z1, y1, x1, 3],
-            gx, fx, w00, w01, w10, w11,
-        )
-        if buf[3] <= 0.0:
-            buf[0] = 0.0
-            buf[1] = 0.0
-            buf[2] = 0.0
-            return
-        last = 3
-    else:
-        last = 4
-    for c in range(last):
-        buf[c] = _tri(
-            data[z0, y0, x0, c], data[z0, y0, x1, c], data[z0, y1, x0, c], data[z0, y1, x1, c],
-            data[z1, y0, x0, c], data[z1, y0, x1, c], data[z1, y1, x0, c], data[z1, y1, x1, c],
-            gx, fx, w00, w01, w10, w11,
-        )
+    a = _tri_ch(data, 3, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
+    if alpha_first and a <= 0.0:
+        return 0.0, 0.0, 0.0, a
+    return (_tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11),
+            _tri_ch(data, 1, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11),
+            _tri_ch(data, 2, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11), a)
 
 
 @njit(inline="always")
@@ -415,8 +419,6 @@ def warp_composite(
         if r >= rows:
             continue
         sy = row0 + r
-        buf = np.zeros(4, dtype=np.float64)
-        rgba = np.zeros(4, dtype=np.float64)
         n_owned = 0
         n_visit = 0
         n_leap = 0
@@ -501,33 +503,32 @@ def warp_composite(
                     if zf == ZNONE:
                         zf = s
                     if homogeneous:
-                        for k in range(4):
-                            buf[k] = hconst[bzl, byl, bxl, k]
+                        b0 = np.float64(hconst[bzl, byl, bxl, 0])
+                        b1 = np.float64(hconst[bzl, byl, bxl, 1])
+                        b2 = np.float64(hconst[bzl, byl, bxl, 2])
+                        b3 = np.float64(hconst[bzl, byl, bxl, 3])
                     else:
                         rz_ = s - o_s[2]
-                        sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch, buf, alpha_first,
-                               vtab, vbase, stab, normals, gmag, ntab, mtab, table_mode, shade_corners)
+                        b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
+                                                alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
+                                                table_mode, shade_corners)
                     if mode == MODE_OVER_PRE:
-                        if buf[3] <= 0.0:
+                        if b3 <= 0.0:
                             continue
                         t = 1.0 - acc3
-                        acc0 += t * buf[0]
-                        acc1 += t * buf[1]
-                        acc2 += t * buf[2]
-                        acc3 += t * buf[3]
+                        acc0 += t * b0
+                        acc1 += t * b1
+                        acc2 += t * b2
+                        acc3 += t * b3
                         if acc3 >= ert:
                             done = True
                             break
                     elif mode == MODE_OVER_POST:
-                        lut_lookup(lut, lut_lo, lut_scale, buf[0], rgba)
-                        a = rgba[3]
+                        cr, cg, cb, a = lut_rgba(lut, lut_lo, lut_scale, b0)
                         if a <= 0.0:
                             continue
-                        cr = rgba[0]
-                        cg = rgba[1]
-                        cb = rgba[2]
                         if shading:
-                            f, spec = shade_factor(buf[1], buf[2], buf[3], light[0], light[1], light[2],
+                            f, spec = shade_factor(b1, b2, b3, light[0], light[1], light[2],
                                                    ka, kd, ks, shininess)
                             cr = min(cr * f + spec, 1.0)
                             cg = min(cg * f + spec, 1.0)
@@ -541,19 +542,19 @@ def warp_composite(
                             done = True
                             break
                     elif mode == MODE_MIP:
-                        if buf[0] > acc0:
-                            acc0 = buf[0]
+                        if b0 > acc0:
+                            acc0 = b0
                         acc1 += 1.0
                         if use_tree and pyr_max[(bzl * nby + byl) * nbx + bxl] <= acc0:
                             break  # nothing later in this leaf can raise the maximum
                     elif mode == MODE_MINIP:
-                        if buf[0] < acc0:
-                            acc0 = buf[0]
+                        if b0 < acc0:
+                            acc0 = b0
                         acc1 += 1.0
                         if use_tree and pyr_min[(bzl * nby + byl) * nbx + bxl] >= acc0:
                             break
                     else:
-                        acc0 += buf[0]
+                        acc0 += b0
                         acc1 += 1.0
                 sz = last + 1
             out[r, c, 0] = acc0

@@ -33,6 +33,25 @@ def lut_lookup(lut, lut_lo, lut_scale, v, rgba):
 
 
 @njit(inline="always")
+def lut_rgba(lut, lut_lo, lut_scale, v):
+    """:func:`lut_lookup` returning the 4 float64 values (r, g, b, a) instead of filling an array."""
+    k = lut.shape[0]
+    t = (v - lut_lo) * lut_scale
+    if not (t > 0.0):  # also catches NaN
+        t = 0.0
+    if t > k - 1:
+        t = k - 1.0
+    i = int(t)
+    if i >= k - 1:
+        i = k - 2 if k > 1 else 0
+    f = t - i
+    j = i + 1 if k > 1 else 0
+    g = 1.0 - f
+    return (lut[i, 0] * g + lut[j, 0] * f, lut[i, 1] * g + lut[j, 1] * f,
+            lut[i, 2] * g + lut[j, 2] * f, lut[i, 3] * g + lut[j, 3] * f)
+
+
+@njit(inline="always")
 def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
     """Blinn-Phong headlight, two-sided, for the gradient (gx, gy, gz) and the unit light
     (lx, ly, lz): returns (ambient + diffuse factor, specular term).  A vanishing gradient
