@@ -74,7 +74,7 @@ class RenderParams:
     kd: float = 0.6
     ks: float = 0.3
     shininess: float = 20.0
-    ert: float = 1.0
+    ert: float = 0.99
     sampling: float = 1.0
     octree: str = "auto"
     octree_threshold: float = 0.0

@@ -37,7 +37,9 @@ SCENES = [("composite", c, s) for c in ("pre", "post") for s in (False, True)] +
 @pytest.mark.parametrize("mode,classification,shading", SCENES)
 @pytest.mark.parametrize("filt", ["zoh", "trilinear"])
 def test_render_numba_equals_numpy(head_like, angles, mode, classification, shading, filt):
-    p = RenderParams(*angles, mode=mode, filter=filt, classification=classification, shading=shading, tf="mri_head")
+    # ert 1: every voxel is sampled, so the counts can be compared too
+    p = RenderParams(*angles, mode=mode, filter=filt, classification=classification, shading=shading, tf="mri_head",
+                     ert=1.0)
     a = render(head_like, p.with_(octree="off"), backend="numba")
     b = render(head_like, p, backend="numpy")  # the numpy twin never skips
     assert a.samples == b.samples == head_like.data.size
@@ -48,13 +50,26 @@ def test_render_numba_equals_numpy(head_like, angles, mode, classification, shad
         assert np.abs(c.image - b.image).max() <= TOL
 
 
+@pytest.mark.parametrize("angles", ANGLES[:3])
+@pytest.mark.parametrize("classification", ["pre", "post"])
+def test_early_termination_numba_equals_numpy(head_like, angles, classification):
+    """The default early ray termination (0.99) stops both twins at the same sample."""
+    p = RenderParams(*angles, classification=classification, shading=True, tf="mri_head")
+    assert p.ert == 0.99
+    a = render(head_like, p.with_(octree="off"), backend="numba")
+    b = render(head_like, p, backend="numpy")  # the numpy twin never skips
+    assert a.samples == b.samples <= head_like.data.size
+    assert np.abs(a.image - b.image).max() <= TOL
+    assert np.abs(render(head_like, p).image - b.image).max() <= TOL  # with the leaps
+
+
 @pytest.mark.nojit
 @pytest.mark.parametrize("angles", [(0, 0, 0), (33, -71, 128), (90, 180, 270)])
 def test_small_render_numba_equals_numpy(angles):
     """Small enough to run under NUMBA_DISABLE_JIT=1 as well (make test runs both)."""
     vol = Volume(sphere(7)[0])
     for mode in ("composite", "mip"):
-        p = RenderParams(*angles, mode=mode, shading=True, classification="post")
+        p = RenderParams(*angles, mode=mode, shading=True, classification="post", ert=1.0)
         a, b = render(vol, p.with_(octree="off")), render(vol, p, backend="numpy")
         assert a.samples == vol.data.size
         assert np.abs(a.image - b.image).max() <= TOL

@@ -92,3 +92,16 @@ def test_continuous_across_the_interval_switch(axis, at, eps, rng):
     cross = _diff(below, above)
     step = min(_diff(img(at - eps - 0.01), below), _diff(above, img(at + eps + 0.01)))
     assert cross <= step, (cross, step)
+
+
+def test_default_early_termination_costs_at_most_one_percent_opacity():
+    """ert = 0.99 (the default) stops a ray once 99 % opaque: what it leaves out weighs at
+    most 1 - 0.99 per channel (2.55/255), and on the real head it saves samples."""
+    from server.volumes import builtin_head
+
+    head = builtin_head()
+    p = RenderParams(90, 0, 0, tf="mri_head", shading=True)
+    assert p.ert == 0.99
+    full, cut = render(head, p.with_(ert=1.0)), render(head, p)
+    assert np.abs(cut.image - full.image).max() <= 0.01 + 1e-6
+    assert cut.samples < 0.9 * full.samples
