@@ -17,7 +17,7 @@ Executor-neutral API::
 A task names its volume (``task.volume``); the executor maps that name to the shared data
 (for example a ``multiprocessing.shared_memory`` block mapped by every worker).
 
-Equivalence: with early ray termination off (``ert = 1``, the default) the merged image
+Equivalence: with early ray termination off (``ert = 1``; the default is 0.99) the merged image
 equals the single-brick render within 1e-6 (float32 reassociation of the over operator)
 for every P, angle, filter, classification order and mode; with ``ert < 1`` each brick
 terminates its own rays, so the result differs by at most ``1 - ert``.

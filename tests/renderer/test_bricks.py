@@ -1,4 +1,5 @@
-"""MIMD decomposition (renderer/bricks.py): any number of bricks gives the same image."""
+"""MIMD decomposition (renderer/bricks.py): any number of bricks gives the same image (with
+early ray termination off, ert=1: with it each brick stops its own rays)."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ ANGLE = st.floats(-400, 400, allow_nan=False, allow_infinity=False)
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(P=st.sampled_from(P_VALUES), rx=ANGLE, ry=ANGLE, rz=ANGLE, filt=st.sampled_from(["zoh", "trilinear"]), scene=SCENES)
 def test_any_brick_count_gives_the_single_brick_image(vol, P, rx, ry, rz, filt, scene):
-    p = RenderParams(rx, ry, rz, filter=filt, tf="mri_head", **scene)
+    p = RenderParams(rx, ry, rz, filter=filt, tf="mri_head", **scene, ert=1.0)
     single = render(vol, p)
     many = bricks.render_bricked(vol, p, P)
     assert np.abs(many.image - single.image).max() <= TOL
@@ -49,7 +50,7 @@ def test_any_brick_count_gives_the_single_brick_image(vol, P, rx, ry, rz, filt, 
 
 @pytest.mark.parametrize("P", P_VALUES)
 def test_every_brick_count_on_a_fixed_oblique_view(vol, P):
-    p = RenderParams(33, -71, 128, tf="mri_head", shading=True, classification="post")
+    p = RenderParams(33, -71, 128, tf="mri_head", shading=True, classification="post", ert=1.0)
     assert np.abs(bricks.render_bricked(vol, p, P).image - render(vol, p).image).max() <= TOL
 
 
@@ -84,7 +85,7 @@ def test_rays_meet_each_brick_in_one_contiguous_run(angles, edge):
 
 
 def test_tasks_and_subframes_are_small_and_picklable(vol):
-    p = RenderParams(20, 30, 40, tf="mri_head")
+    p = RenderParams(20, 30, 40, tf="mri_head", ert=1.0)
     tasks = bricks.plan(vol, p, 8)
     for t in tasks:
         blob = pickle.dumps(t)
@@ -115,7 +116,7 @@ def test_process_pool_over_shared_memory_matches_serial(vol):
     shm = shared_memory.SharedMemory(create=True, size=data.nbytes)
     try:
         np.ndarray(data.shape, data.dtype, buffer=shm.buf)[...] = data
-        p = RenderParams(25, -35, 60, tf="mri_head", shading=True)
+        p = RenderParams(25, -35, 60, tf="mri_head", shading=True, ert=1.0)
         tasks = bricks.plan(vol, p, 7)
         ctx = mp.get_context("fork")
         with cf.ProcessPoolExecutor(2, mp_context=ctx, initializer=_attach,
@@ -132,7 +133,7 @@ def test_static_load_balancing_on_the_head():
     """Bone/soft-tissue-like TF on the real head: balanced assignment keeps the busiest of
     2 workers within 1.2x of the mean work; contiguous dealing is measurably worse."""
     head = builtin_head()
-    p = RenderParams(20, -30, 10, tf="mri_head")
+    p = RenderParams(20, -30, 10, tf="mri_head", ert=1.0)
     tasks = bricks.plan(head, p, 16)
     assert sum(t.cost for t in tasks) > 0
     balanced = bricks.spread(bricks.assign(tasks, 2))

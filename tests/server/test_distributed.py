@@ -42,7 +42,10 @@ def test_cluster_render_equals_local_render(client):
     dr.add_volume(vol)
     workers = set(client.scheduler_info()["workers"])
     assert len(workers) == 2
-    for p in (RenderParams(30, -20, 75, tf="mri_head", shading=True), RenderParams(100, 45, -10, mode="mip", filter="zoh")):
+    # ert 1: bricks terminate their own rays, so only without early termination are they
+    # the frame within 1e-6 (renderer/bricks.py)
+    for p in (RenderParams(30, -20, 75, tf="mri_head", shading=True, ert=1.0),
+              RenderParams(100, 45, -10, mode="mip", filter="zoh")):
         with get_task_stream(client) as ts:
             res = dr.render("sl24", p, bricks_count=6)
         assert res.info["workers"] == 2 and res.info["bricks"] == 6

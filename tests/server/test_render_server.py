@@ -207,8 +207,10 @@ def test_split_auto_cuts_a_lone_request_into_bricks_and_queues_into_frames(tmp_p
     try:
         assert srv.status()["split"] == "auto"
         vol = load_volume("mri_head")
-        for params in ({"rx": 90.0, "tf": "mri_head", "shading": True}, {"ry": 30.0, "mode": "mip"},
-                       {"rz": 20.0, "classification": "post", "tf": "mri_head"}):
+        # ert 1: bricks terminate their own rays, so only without early termination are they
+        # the frame within 1e-6 (renderer/bricks.py)
+        for params in ({"rx": 90.0, "tf": "mri_head", "shading": True, "ert": 1.0}, {"ry": 30.0, "mode": "mip"},
+                       {"rz": 20.0, "classification": "post", "tf": "mri_head", "ert": 1.0}):
             m = srv.render("mri_head", params, "png", 128)
             assert m.type == MsgType.IMAGE, m.header
             assert m.header["workers"] == 2 and len(set(m.header["worker_pids"])) == 2
