@@ -4,7 +4,8 @@ The same bytes (a vtkImageData over the same uint8 array, spacing dx, dy, dz), t
 transfer function as vtkColorTransferFunction + vtkPiecewiseFunction (the TF's control
 points, piecewise linear, clamped), ScalarOpacityUnitDistance = SampleDistance = PermWeb's
 reference step (the smallest spacing), trilinear interpolation, the same Phong
-coefficients with VTK's automatic headlight, 2 threads, parallel projection, offscreen.
+coefficients with a white headlight (ambient, diffuse and specular colour 1), two-sided
+lighting, 2 threads, parallel projection, offscreen.
 
 The camera reproduces PermWeb's screen (renderer.view): direction of projection
 ``R^T (0, 0, 1)``, view-up ``R^T (0, -1, 0)`` (screen y down), one pixel = one virtual
@@ -35,6 +36,7 @@ from vtkmodules.vtkCommonCore import VTK_UNSIGNED_CHAR, VTK_UNSIGNED_SHORT, vtkV
 from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPiecewiseFunction  # noqa: E402
 from vtkmodules.vtkRenderingCore import (  # noqa: E402
     vtkColorTransferFunction,
+    vtkLight,
     vtkRenderer,
     vtkRenderWindow,
     vtkVolume,
@@ -101,6 +103,18 @@ class VtkPeer:
         ren = vtkRenderer()
         ren.AddVolume(vol)
         ren.SetBackground(0.0, 0.0, 0.0)
+        # The headlight of PermWeb's Phong model (ka + kd |N.L| + ks |N.L|^n, two-sided).
+        # VTK's automatic headlight has ambient colour black, so ka would count for nothing:
+        # our own light, white in all three terms, intensity 1.
+        light = vtkLight()
+        light.SetLightTypeToHeadlight()
+        light.SetAmbientColor(1.0, 1.0, 1.0)
+        light.SetDiffuseColor(1.0, 1.0, 1.0)
+        light.SetSpecularColor(1.0, 1.0, 1.0)
+        light.SetIntensity(1.0)
+        ren.AutomaticLightCreationOff()
+        ren.AddLight(light)
+        ren.TwoSidedLightingOn()
         rw = vtkRenderWindow()
         rw.SetOffScreenRendering(1)
         rw.AddRenderer(ren)
