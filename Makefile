@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench report bench-all install clean
+.PHONY: run test bench report bench-all bench-peers install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -44,6 +44,23 @@ bench-all: $(STAMP)
 	$(PY) bench/bench_core.py
 	$(PY) bench/bench_octree.py
 	$(PY) bench/bench_mimd.py
+
+# The peer benchmark (issue 9): PermWeb against VTK's CPU ray caster and VolPack's shear-warp in
+# one run; refreshes the peers section of docs/performance.md (QUICK=1: 32^3 smoke run; SCENES="sl256 ct"
+# selects rows). Installs the bench extra (vtk) and, as root, Debian's VolPack.
+BENCH_STAMP := $(VENV)/.bench-installed
+$(BENCH_STAMP): $(STAMP) pyproject.toml
+	$(PY) -m pip install -q -e ".[bench]"
+	touch $(BENCH_STAMP)
+VOLPACK_H := /usr/include/volpack.h
+$(VOLPACK_H):
+	@if [ "$$(id -u)" = 0 ]; then \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libvolpack1 libvolpack1-dev >/dev/null) \
+	  || echo "could not install VolPack: the benchmark runs without it"; \
+	else echo "not root: install libvolpack1-dev for the VolPack columns"; fi
+
+bench-peers: $(BENCH_STAMP) $(VOLPACK_H)
+	$(PY) -m bench.peers.run $(if $(QUICK),--quick) $(if $(SCENES),--scenes $(SCENES))
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

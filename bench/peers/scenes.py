@@ -29,7 +29,7 @@ spacing), so both renderers composite the same opacity per unit length.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -60,10 +60,10 @@ def mip_tf(vmin: float, vmax: float) -> TransferFunction:
 
 def tf_variant(tf: TransferFunction, k: int) -> TransferFunction:
     """The k-th "user edit" of a TF for the first-frame-after-a-TF-change rows: every
-    opacity scaled by (1 - 0.004 k), a new TF (new cache key) showing almost the same picture."""
+    opacity scaled by (1 - 1e-4 k), a new TF (new cache key) showing almost the same picture."""
     if k == 0:
         return tf
-    f = 1.0 - 0.004 * k
+    f = 1.0 - 1e-4 * (k % 1000)
     return TransferFunction(tuple((v, r, g, b, a * f) for v, r, g, b, a in tf.points), name=f"{tf.name}~{k}")
 
 
@@ -236,4 +236,3 @@ def with_view(row: Row, view) -> Row:
     return replace(row, view=tuple(view))
 
 
-_ = field  # dataclasses re-export for callers building rows
