@@ -127,7 +127,8 @@ def run_volpack(row, vol, geom, frames: int, log) -> dict:
     from bench.peers.volpack_peer import Unavailable, VolPackPeer
 
     try:
-        with VolPackPeer(vol.data, geom.R, geom.image_shape[0], shaded=row.shading, ert=scenes.ERT) as vp:
+        tf = scenes.volume_tf(vol, row.tf)
+        with VolPackPeer(vol.data, geom.R, geom.image_shape[0], shaded=row.shading, tf=tf, ert=scenes.ERT) as vp:
             for _ in range(2):
                 vp.render("raw")
                 vp.render("cls")
@@ -264,7 +265,7 @@ NOTES = """How to read it:
   gradient vanishes (PermWeb ka + kd, VTK ka only: its ZeroNormalDiffuseIntensity is 0 and
   the fixed-point mapper does not expose its shader) and VTK's quantised normals.
 * **VolPack** (shear-warp, single-threaded, no MIP; its own normals and shading table)
-  renders the same volume, ramp TF, ERT 0.95 and image size from its own process; its image
+  renders the same volume, TF (tabulated per uint8 value), ERT 0.95 and image size from its own process; its image
   is not aligned to PermWeb's, so it has no RMS.  raw+octree = `vpRenderRawVolume` with a
   min-max octree (base node 4, range 4); preclassified = `vpRenderClassifiedVolume` on the
   run-length volume of `vpClassifyVolume`.  Voxels under 1/255 opacity are transparent.

@@ -210,8 +210,8 @@ HEAD_VIEW = (90.0, 20.0, 0.0)  # upright head, as the README's examples (rx 90)
 SCENES: dict[str, list[Row]] = {
     "sl256": _block("sl256", "shepp_logan256", "ramp", volpack=True),
     "sl128": _block("sl128", "shepp_logan128", "ramp"),
-    "ct": _block("ct", "ct512", "ramp"),
-    "head": _block("head", "mri_head", "mri_head", view=HEAD_VIEW),
+    "ct": _block("ct", "ct512", "ramp", volpack=True),
+    "head": _block("head", "mri_head", "mri_head", view=HEAD_VIEW, volpack=True),
     "dense": _block("dense", "shepp_logan256", "dense", mip=False, tf_change=False),
 }
 QUICK_SCENES: dict[str, list[Row]] = {

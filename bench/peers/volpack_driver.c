@@ -2,8 +2,11 @@
  *
  * Built by bench/peers/volpack_peer.py into a temporary directory (never committed):
  *     cc -O2 volpack_driver.c -lvolpack -lm
- * Usage: volpack_driver VOLUME.raw NX NY NZ MODE SIZE ERT R00 R01 R02 R10 R11 R12 R20 R21 R22
+ * Usage: volpack_driver VOLUME.raw NX NY NZ MODE SIZE ERT TF.f32 R00 R01 R02 R10 R11 R12 R20 R21 R22
  *   VOLUME.raw  uint8, x fastest; MODE unshaded | shaded; SIZE square image side (pixels);
+ *   TF.f32      the transfer function at v = 0..255: 256 float32 opacities, then 256 x 3 float32
+ *               colours in [0, 1] (unshaded: looked up per voxel; shaded: a white Phong material
+ *               weighted by the colour's mean, a black one by the rest);
  *   R           PermWeb's rotation matrix (row-major), used as VolPack's model matrix.
  * Start-up prints "octree_ms T" and "classify_ms T"; then one command per stdin line:
  *   raw        render the raw volume with its min-max octree  -> "ms T"
@@ -36,8 +39,8 @@ static void check(vpContext *vpc, vpResult r, const char *what) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 17) {
-        fprintf(stderr, "usage: %s VOLUME.raw NX NY NZ unshaded|shaded SIZE ERT R00..R22\n", argv[0]);
+    if (argc != 18) {
+        fprintf(stderr, "usage: %s VOLUME.raw NX NY NZ unshaded|shaded SIZE ERT TF.f32 R00..R22\n", argv[0]);
         return 1;
     }
     const char *path = argv[1];
@@ -48,7 +51,7 @@ int main(int argc, char **argv) {
     vpMatrix4 m;
     memset(m, 0, sizeof m);
     for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) m[i][j] = atof(argv[8 + 3 * i + j]);
+        for (int j = 0; j < 3; j++) m[i][j] = atof(argv[9 + 3 * i + j]);
     m[3][3] = 1.0;
 
     size_t n = (size_t)nx * ny * nz;
@@ -82,23 +85,29 @@ int main(int argc, char **argv) {
         }
     }
 
-    /* classification: the benchmark's ramp, opacity 0 at 12.75 rising to 0.2 at 255 */
-    static float opacity[256];
-    for (int v = 0; v < 256; v++) {
-        double a = (v - 12.75) / (255.0 - 12.75) * 0.2;
-        opacity[v] = (float)(a < 0 ? 0 : a);
+    /* classification and colour: the benchmark's TF, tabulated at v = 0..255 */
+    static float opacity[256], rgb[256 * 3];
+    FILE *tf = fopen(argv[8], "rb");
+    if (!tf || fread(opacity, sizeof(float), 256, tf) != 256 || fread(rgb, sizeof(float), 768, tf) != 768) {
+        fprintf(stderr, "cannot read the TF table %s\n", argv[8]);
+        return 2;
     }
+    fclose(tf);
     check(vpc, vpSetClassifierTable(vpc, 0, density_field, opacity, sizeof opacity), "classifier");
     check(vpc, vpSetd(vpc, VP_MIN_VOXEL_OPACITY, 1.0 / 255.0), "min voxel opacity");
     check(vpc, vpSetd(vpc, VP_MAX_RAY_OPACITY, ert), "max ray opacity");
 
-    /* colour: grey v/255 (unshaded: looked up by the scalar; shaded: two materials,
-       white Phong ka .3 kd .6 ks .3 n 20 weighted v/255, black weighted 1 - v/255) */
+    /* colour (unshaded: the TF's colour looked up by the scalar; shaded: two materials, white
+       Phong ka .3 kd .6 ks .3 n 20 weighted by the colour's mean, black weighted by the rest) */
     static float grey[256 * 3];
     static float shade_table[(VP_NORM_MAX + 1) * 2 * 3];
     static float weights[256 * 2];
     if (shaded) {
-        for (int v = 0; v < 256; v++) { weights[2 * v] = v / 255.0f; weights[2 * v + 1] = 1.0f - v / 255.0f; }
+        for (int v = 0; v < 256; v++) {
+            float g = (rgb[3 * v] + rgb[3 * v + 1] + rgb[3 * v + 2]) / 3.0f;
+            weights[2 * v] = g;
+            weights[2 * v + 1] = 1.0f - g;
+        }
         check(vpc, vpSetLookupShader(vpc, 3, 2, 0, shade_table, sizeof shade_table, 1, weights, sizeof weights),
               "vpSetLookupShader");
         check(vpc, vpSetMaterial(vpc, VP_MATERIAL0, VP_AMBIENT, VP_BOTH_SIDES, 0.3, 0.3, 0.3), "material");
@@ -113,7 +122,7 @@ int main(int argc, char **argv) {
         check(vpc, vpSetLight(vpc, VP_LIGHT0, VP_COLOR, 1.0, 1.0, 1.0), "light");
         check(vpc, vpEnable(vpc, VP_LIGHT0, 1), "light");
     } else {
-        for (int v = 0; v < 256; v++) grey[3 * v] = grey[3 * v + 1] = grey[3 * v + 2] = (float)v;  /* VolPack colours are 0..255 */
+        for (int c = 0; c < 768; c++) grey[c] = 255.0f * rgb[c];  /* VolPack colours are 0..255 */
         check(vpc, vpSetLookupShader(vpc, 3, 1, 0, grey, sizeof grey, 0, NULL, 0), "vpSetLookupShader");
     }
 

@@ -6,11 +6,14 @@ committed.  One driver process holds one volume and answers ``raw`` (the raw vol
 its min-max octree) or ``cls`` (the preclassified run-length volume) with the frame's
 milliseconds, so the benchmark can interleave VolPack frames with PermWeb's and VTK's.
 
-Set-up: the benchmark's ramp TF as VolPack's classifier table, voxels below 1/255 opacity
+Set-up: the row's TF tabulated at v = 0..255 as VolPack's classifier table and colours, voxels below 1/255 opacity
 transparent (VP_MIN_VOXEL_OPACITY), early termination at the same 0.95
-(VP_MAX_RAY_OPACITY), grey colour v/255; shaded rows use VolPack's own normals
+(VP_MAX_RAY_OPACITY), shaded rows use VolPack's own normals
 (vpVolumeNormals) and shading table (vpShadeTable) with Phong ka .3 kd .6 ks .3 n 20 and a
-headlight.  VolPack is single-threaded and has no trilinear mode (shear-warp resamples
+headlight.  VolPack knows no voxel spacing: the (near-isotropic) head is rendered as cubic
+voxels.  Shaded colours: VolPack's lookup shader mixes materials by weight, so a
+white Phong material is weighted by the mean of the TF's colour (exact for grey TFs).
+VolPack is single-threaded and has no trilinear mode (shear-warp resamples
 each slice bilinearly and composites slices along the principal axis; no MIP).
 """
 
@@ -50,7 +53,8 @@ def build(workdir: Path) -> Path:
 class VolPackPeer:
     """One driver process over one uint8 volume, one mode (unshaded or shaded), one view."""
 
-    def __init__(self, data: np.ndarray, R: np.ndarray, size: int, shaded: bool, ert: float = 0.95):
+    def __init__(self, data: np.ndarray, R: np.ndarray, size: int, shaded: bool, tf, ert: float = 0.95):
+        """``tf``: a renderer.transfer.TransferFunction in the volume's uint8 units."""
         if data.dtype != np.uint8:
             raise Unavailable(f"the VolPack driver takes uint8 volumes, got {data.dtype}")
         self._tmp = tempfile.TemporaryDirectory(prefix="permweb-volpack-")
@@ -58,10 +62,13 @@ class VolPackPeer:
         exe = build(tmp)
         raw = tmp / "volume.raw"
         np.ascontiguousarray(data).tofile(raw)
+        table = tf(np.arange(256, dtype=np.float64))  # [256, 4] r g b a, exact at each uint8 value
+        tfile = tmp / "tf.f32"
+        np.concatenate([table[:, 3], table[:, :3].ravel()]).astype(np.float32).tofile(tfile)
         nz, ny, nx = data.shape
         self.size = int(size)
         args = [str(exe), str(raw), str(nx), str(ny), str(nz), "shaded" if shaded else "unshaded",
-                str(self.size), repr(float(ert)), *(repr(float(x)) for x in np.asarray(R, float).ravel())]
+                str(self.size), repr(float(ert)), str(tfile), *(repr(float(x)) for x in np.asarray(R, float).ravel())]
         self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, bufsize=1)
         self.octree_ms = self._read_value("octree_ms")
