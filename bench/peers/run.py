@@ -217,7 +217,7 @@ def markdown(result: dict) -> str:
         f"* Machine: {m['describe']}",
         f"* {m['code']}; VTK {m['vtk']} (vtkFixedPointVolumeRayCastMapper, 2 threads, offscreen); "
         f"VolPack {m['volpack']}",
-        f"* Run: {m['when']}, {m['argv']}; {result['frames']} timed frames per row "
+        f"* Run started {m['when']}, {m['argv']}; {result['frames']} timed frames per row "
         f"({result['tf_frames']} for TF-change rows) after {result['warmup']} warm-up frames, interleaved "
         "PermWeb / VTK; medians.  Effective cores measured before each scene block.",
         "",
@@ -264,6 +264,11 @@ NOTES = """How to read it:
   in every row, so PermWeb's pre-classified rows differ by that too; shading where the
   gradient vanishes (PermWeb ka + kd, VTK ka only: its ZeroNormalDiffuseIntensity is 0 and
   the fixed-point mapper does not expose its shader) and VTK's quantised normals.
+  That last one is why the shaded Shepp-Logan rows have a large RMS: the phantom's skull is
+  a shell of constant 255, several voxels thick at 128^3 and 256^3, whose inside has no
+  gradient.  Checked once (2026-12-15, 128^3, shaded post): RMS 11.8 as it is, 5.0 after
+  adding Gaussian noise of 2.5 grey levels so that no gradient vanishes.  The CT (noisy
+  like a real one) and the head show shaded RMS of 1.4-4.6.
 * **VolPack** (shear-warp, single-threaded, no MIP; its own normals and shading table)
   renders the same volume, TF (tabulated per uint8 value), ERT 0.95 and image size from its own process; its image
   is not aligned to PermWeb's, so it has no RMS.  raw+octree = `vpRenderRawVolume` with a
@@ -306,7 +311,13 @@ def main(argv=None) -> int:
                     help="markdown file whose peers section is (re)written (default docs/performance.md; "
                          "--quick writes none unless given)")
     ap.add_argument("--no-docs", action="store_true")
+    ap.add_argument("--from-json", type=Path, help="measure nothing: rewrite the docs section from a saved run")
     ns = ap.parse_args(argv)
+    if ns.from_json:
+        docs = ns.docs or DOCS
+        write_docs(docs, markdown(json.loads(ns.from_json.read_text())))
+        print(f"# wrote the peers section of {docs} from {ns.from_json}")
+        return 0
     frames = ns.frames or (2 if ns.quick else 5)
     tf_frames = ns.tf_frames or min(frames, 3)
     rows_def = scenes.select(ns.scenes, ns.quick)
@@ -334,7 +345,7 @@ def main(argv=None) -> int:
 
     machine = {"describe": describe(), "code": code_version(), "vtk": vtk_peer.version(), "volpack": volpack_version,
                "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               "argv": "bench.peers.run " + " ".join(argv if argv is not None else sys.argv[1:])}
+               "argv": "bench.peers.run " + (" ".join(argv if argv is not None else sys.argv[1:]) or "(every scene)")}
     log(f"# machine: {machine['describe']}")
     log(f"# {machine['code']}; VTK {machine['vtk']}; VolPack {volpack_version}")
     results = []
