@@ -47,7 +47,7 @@ bench-all: $(STAMP)
 
 # The peer benchmark (issue 9): PermWeb against VTK's CPU ray caster and VolPack's shear-warp in
 # one run; refreshes the peers section of docs/performance.md (QUICK=1: 32^3 smoke run; SCENES="sl256 ct"
-# selects rows). Installs the bench extra (vtk) and, as root, Debian's VolPack.
+# selects rows; SERVICE=0 skips the X-Render-Ms column). Installs the bench extra (vtk) and, as root, Debian's VolPack.
 BENCH_STAMP := $(VENV)/.bench-installed
 $(BENCH_STAMP): $(STAMP) pyproject.toml
 	$(PY) -m pip install -q -e ".[bench]"
@@ -60,7 +60,7 @@ $(VOLPACK_H):
 	else echo "not root: install libvolpack1-dev for the VolPack columns"; fi
 
 bench-peers: $(BENCH_STAMP) $(VOLPACK_H)
-	$(PY) -m bench.peers.run $(if $(QUICK),--quick) $(if $(SCENES),--scenes $(SCENES))
+	$(PY) -m bench.peers.run $(if $(QUICK),--quick) $(if $(SCENES),--scenes $(SCENES)) $(if $(filter 0,$(SERVICE)),,--service)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

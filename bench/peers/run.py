@@ -3,7 +3,9 @@
     python -m bench.peers.run                      # every scene, writes docs/performance.md
     python -m bench.peers.run --scenes sl256 ct    # some rows (sl256 sl128 ct head dense)
     python -m bench.peers.run --quick              # 32^3, two frames: the smoke test's run
-    make bench-peers                               # installs .[bench] and VolPack, runs all
+    python -m bench.peers.run --service            # plus PermWeb through its service (X-Render-Ms)
+    python -m bench.peers.run --from-json F.json   # rewrite the docs section from a saved run
+    make bench-peers                               # installs .[bench] and VolPack, runs all (--service)
 
 Per row: the scene is set up in both renderers, each renders warm-up frames (JIT, caches,
 VTK's gradients), then frames are timed interleaved A/B (PermWeb, VTK[, VolPack], PermWeb,
@@ -70,7 +72,7 @@ def _stage_note(res) -> str:
     return ", ".join(parts)
 
 
-def run_row(row: scenes.Row, vol, peer, frames: int, warmup: int, volpack_ok: bool, log) -> dict:
+def run_row(row: scenes.Row, vol, peer, frames: int, warmup: int, volpack_ok: bool, log, service=None) -> dict:
     base_tf = scenes.volume_tf(vol, row.tf)
     p = permweb_params(row, base_tf)
     peer.set_mode(row.mode)
@@ -81,10 +83,12 @@ def run_row(row: scenes.Row, vol, peer, frames: int, warmup: int, volpack_ok: bo
         res = render(vol, p)
         peer.set_view(res.geometry)
         peer.render()
+        if service is not None:
+            service.render(p)
     if res is None:
         res = render(vol, p)
         peer.set_view(res.geometry)
-    pw_ms, pw_warp, vtk_ms, vtk_draw, notes = [], [], [], [], []
+    pw_ms, pw_warp, vtk_ms, vtk_draw, notes, svc_ms, svc_wall = [], [], [], [], [], [], []
     for _ in range(frames):
         if row.tf_change:
             tf = scenes.tf_variant(base_tf, next(_tf_edits))
@@ -96,11 +100,19 @@ def run_row(row: scenes.Row, vol, peer, frames: int, warmup: int, volpack_ok: bo
             peer.set_tf(vtk_tf(row, vol, tf))
             peer.render()
             vtk_ms.append((time.perf_counter() - t) * 1e3)
+            if service is not None:
+                a, b = service.render(pk)
+                svc_ms.append(a)
+                svc_wall.append(b)
         else:
             t = time.perf_counter()
             res = render(vol, p)
             pw_ms.append((time.perf_counter() - t) * 1e3)
             vtk_ms.append(peer.render())
+            if service is not None:
+                a, b = service.render(p)
+                svc_ms.append(a)
+                svc_wall.append(b)
         pw_warp.append(res.stage("warp_composite").ms)
         vtk_draw.append(peer.ray_cast_ms)
         notes.append(_stage_note(res))
@@ -116,6 +128,9 @@ def run_row(row: scenes.Row, vol, peer, frames: int, warmup: int, volpack_ok: bo
         "permweb_samples": int(res.samples), "permweb_stages": notes[-1] if notes else "",
         "octree_used": bool(res.info.get("octree_used")),
     }
+    if service is not None:
+        out["service_render_ms"] = _med(svc_ms)
+        out["service_http_ms"] = _med(svc_wall)
     if row.volpack and volpack_ok and not row.tf_change and row.mode == "composite":
         out.update(run_volpack(row, vol, res.geometry, frames, log))
     return out
@@ -190,7 +205,7 @@ def thread_scaling(vol, frames: int, log) -> dict:
 # report
 # --------------------------------------------------------------------------------------
 
-HEAD = ["scene", "volume", "row", "image", "PermWeb ms", "warp ms", "VTK ms", "PermWeb/VTK",
+HEAD = ["scene", "volume", "row", "image", "PermWeb ms", "warp ms", "service X-Render-Ms", "VTK ms", "PermWeb/VTK",
         "VolPack raw+octree ms", "VolPack preclassified ms", "RMS (0-255)", "eff. cores", "PermWeb PPS that ran"]
 
 
@@ -199,7 +214,8 @@ def table_rows(rows: list[dict]) -> list[list]:
     for r in rows:
         shape = "x".join(str(s) for s in r["shape_zyx"][::-1])
         out.append([r["scene"], f"{r['volume']} {shape}", r["kind"] + ("" if r["mode"] == "mip" else f", tf {r['tf']}"),
-                    f"{r['image'][1]}x{r['image'][0]}", r["permweb_ms"], r["permweb_warp_ms"], r["vtk_ms"],
+                    f"{r['image'][1]}x{r['image'][0]}", r["permweb_ms"], r["permweb_warp_ms"],
+                    r.get("service_render_ms", float("nan")), r["vtk_ms"],
                     r["ratio"], r.get("volpack_raw_octree_ms", float("nan")),
                     r.get("volpack_classified_ms", float("nan")), r["rms"], r["effective_cores"],
                     r["permweb_stages"] or "-"])
@@ -252,6 +268,9 @@ NOTES = """How to read it:
 * **PermWeb ms** is the wall time of `renderer.render()` in-process (all stages that ran);
   **warp ms** its `warp_composite` stage.  **VTK ms** is the wall time of
   `vtkRenderWindow.Render()`.  The ratio is PermWeb / VTK (below 1: PermWeb faster).
+* **service X-Render-Ms** (only with `--service`): the same scene through `POST /api/v1/render`
+  (custom TF points, PNG, native size) to a render server with one worker; the header's
+  renderer time, interleaved with the other two.  The JSON also holds the HTTP wall time.
 * **RMS** compares the two images of the row (premultiplied RGB over black, 0-255, every
   pixel of PermWeb's screen box), so both are known to show the same picture.  Both render
   one pixel per (smallest-spacing) voxel, the same view, TF, opacity per unit length
@@ -306,6 +325,8 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--no-volpack", action="store_true")
     ap.add_argument("--no-threads", action="store_true", help="skip the thread-scaling measurement")
+    ap.add_argument("--service", action="store_true",
+                    help="also time PermWeb through its service (X-Render-Ms; one stack per volume, 1 worker)")
     ap.add_argument("--json", type=Path, default=ROOT / "out" / "bench_peers.json")
     ap.add_argument("--docs", type=Path, default=None,
                     help="markdown file whose peers section is (re)written (default docs/performance.md; "
@@ -357,16 +378,26 @@ def main(argv=None) -> int:
         log(f"# scene {scene}: {vname} {vol.shape[::-1]} built in {time.perf_counter() - t0:.1f} s; "
             f"effective cores {eff:.2f}")
         peer = VtkPeer(vol.data, vol.spacing, threads=2)
+        service = None
+        if ns.service:
+            from bench.peers.service_peer import ServicePeer
+
+            t0 = time.perf_counter()
+            service = ServicePeer(vol, builtin=vname == "mri_head")
+            log(f"  service up (1 worker, warmed up) in {time.perf_counter() - t0:.0f} s")
         for row in group:
             r = run_row(row, vol, peer, tf_frames if row.tf_change else frames, ns.warmup,
-                        not ns.no_volpack and not volpack_error, log)
+                        not ns.no_volpack and not volpack_error, log, service)
             r["effective_cores"] = eff
             results.append(r)
             vp = (f", VolPack raw+octree {r['volpack_raw_octree_ms']:.1f} / preclassified "
                   f"{r['volpack_classified_ms']:.1f} ms" if "volpack_raw_octree_ms" in r else "")
-            log(f"  {row.kind:<48} PermWeb {r['permweb_ms']:8.1f} ms (warp {r['permweb_warp_ms']:7.1f})  "
+            svc = f"  service {r['service_render_ms']:.1f} ms" if "service_render_ms" in r else ""
+            log(f"  {row.kind:<48} PermWeb {r['permweb_ms']:8.1f} ms (warp {r['permweb_warp_ms']:7.1f}){svc}  "
                 f"VTK {r['vtk_ms']:8.1f} ms  ratio {r['ratio']:5.2f}  RMS {r['rms']:5.2f}{vp}")
         del peer
+        if service is not None:
+            service.close()
     threads = None
     if not ns.no_threads:
         tname = "tiny32" if ns.quick else "shepp_logan256"

@@ -90,3 +90,15 @@ def test_harness_quick_run(tmp_path):
     assert run.main(["--quick", "--frames", "1", "--scenes", "tiny", "--json", str(out), "--docs", str(md)]) == 0
     text2 = md.read_text()
     assert text2.count("<!-- peers:begin -->") == 1 and "hand-written" in text2 and "after" in text2
+
+
+@pytest.mark.slow
+def test_harness_quick_run_through_the_service(tmp_path):
+    """--service: the same rows through a real render server + web tier (X-Render-Ms)."""
+    from bench.peers import run
+
+    out = tmp_path / "peers.json"
+    assert run.main(["--quick", "--frames", "1", "--service", "--no-threads", "--no-volpack",
+                     "--json", str(out), "--no-docs"]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert rows and all(r["service_render_ms"] > 0 and r["service_http_ms"] >= r["service_render_ms"] for r in rows)
