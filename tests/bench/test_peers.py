@@ -10,14 +10,14 @@ pixel and the three colour channels, 0-255 scale, premultiplied over black):
 The scene is a smooth sphere (4-voxel edge ramp), so the RMS measures conventions (camera,
 TF, opacity per unit length, shading), not how each renderer samples a 1-voxel-thin shell.
 
-Measured on that sphere: unshaded 2.17 (passes); MIP 3.65 and shaded 12.9 (27.7 before the
-headlight got a white ambient colour) failed the tolerances above.  The shaded excess is a
-model difference, not a set-up error: inside the sphere the gradient vanishes, where PermWeb
-lights with ka + kd and VTK's shader with ka alone (vtkEncodedGradientShader's
-ZeroNormalDiffuseIntensity is 0 and the fixed-point mapper does not expose its shader).
-MIP differs only along the silhouette's steep 4-voxel edge.  So MIP and shaded are checked
-on a Gaussian blob instead (smooth everywhere, no zero-gradient region), with the same
-tolerances, stated again (3.0 and 10.0) before measuring the blob.
+Measured on that sphere (the numbers are in docs/performance.md): unshaded passed; MIP and
+shaded exceeded the tolerances above, shaded even after the headlight got a white ambient
+colour.  The shaded excess is a model difference, not a set-up error: inside the sphere the
+gradient vanishes, where PermWeb lights with ka + kd and VTK's shader with ka alone
+(vtkEncodedGradientShader's ZeroNormalDiffuseIntensity is 0 and the fixed-point mapper does
+not expose its shader).  MIP differs only along the silhouette's steep 4-voxel edge.  So MIP
+and shaded are checked on a Gaussian blob instead (smooth everywhere, no zero-gradient
+region), with the same tolerances, stated again before measuring the blob.
 """
 
 from __future__ import annotations
