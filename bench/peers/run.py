@@ -201,6 +201,18 @@ def thread_scaling(vol, frames: int, log) -> dict:
     return out
 
 
+def measure_threads(quick: bool, frames: int, log) -> dict:
+    tname = "tiny32" if quick else "shepp_logan256"
+    eff = effective_cores()
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    threads = thread_scaling(scenes.volume(tname), max(frames, 2 if quick else 9), log)
+    threads.update(effective_cores=eff, effective_cores_after=effective_cores(), when=when)
+    log(f"# threads ({tname}): PermWeb 1->2 threads {threads['permweb_speedup']:.2f}x "
+        f"(warp {threads['permweb_warp_speedup']:.2f}x), VTK {threads['vtk_speedup']:.2f}x; "
+        f"effective cores {eff:.2f} before, {threads['effective_cores_after']:.2f} after")
+    return threads
+
+
 # --------------------------------------------------------------------------------------
 # report
 # --------------------------------------------------------------------------------------
@@ -244,7 +256,10 @@ def markdown(result: dict) -> str:
     if ts:
         lines += [
             f"Thread scaling ({ts['volume']}, composite unshaded, ramp, trilinear, view {list(scenes.DEFAULT_VIEW)}; "
-            f"effective cores {ts['effective_cores']:.2f}):",
+            f"{ts['frames']} frames per setting, interleaved; "
+            + (f"measured {ts['when']}, " if ts.get("when") else "")
+            + f"effective cores {ts['effective_cores']:.2f} before"
+            + (f", {ts['effective_cores_after']:.2f} after" if "effective_cores_after" in ts else "") + "):",
             "",
             fmt_table(["renderer", "1 thread ms", "2 threads ms", "speedup"], [
                 ["PermWeb render()", ts["permweb_1_ms"], ts["permweb_2_ms"], ts["permweb_speedup"]],
@@ -253,6 +268,13 @@ def markdown(result: dict) -> str:
             ], md=True),
             "",
         ]
+        for e in result.get("threads_earlier", []):
+            lines.append(f"* Measured before that ({e.get('when', 'in the benchmark run')}, effective cores "
+                         f"{e['effective_cores']:.2f}, {e['frames']} frames): PermWeb {e['permweb_speedup']:.2f}x "
+                         f"(warp {e['permweb_warp_speedup']:.2f}x), VTK {e['vtk_speedup']:.2f}x.  A speedup measured "
+                         "while the other core is busy says little about the code.")
+        if result.get("threads_earlier"):
+            lines.append("")
     vp_notes = [r for r in result["rows"] if "volpack_classify_ms" in r]
     for r in vp_notes:
         lines.append(f"* VolPack on {r['volume']} ({r['kind']}): classification into the run-length volume "
@@ -339,10 +361,18 @@ def main(argv=None) -> int:
                          "--quick writes none unless given)")
     ap.add_argument("--no-docs", action="store_true")
     ap.add_argument("--from-json", type=Path, help="measure nothing: rewrite the docs section from a saved run")
+    ap.add_argument("--threads-only", action="store_true",
+                    help="with --from-json: measure the thread scaling again and put it into that saved run")
     ns = ap.parse_args(argv)
     if ns.from_json:
         docs = ns.docs or DOCS
-        write_docs(docs, markdown(json.loads(ns.from_json.read_text())))
+        saved = json.loads(ns.from_json.read_text())
+        if ns.threads_only:  # a new thread-scaling block (e.g. at a quieter moment) into the saved run
+            if saved.get("threads"):
+                saved.setdefault("threads_earlier", []).append(saved["threads"])
+            saved["threads"] = measure_threads(False, ns.frames or 9, print)
+            ns.from_json.write_text(json.dumps(saved, indent=1))
+        write_docs(docs, markdown(saved))
         print(f"# wrote the peers section of {docs} from {ns.from_json}")
         return 0
     frames = ns.frames or (2 if ns.quick else 5)
@@ -404,15 +434,7 @@ def main(argv=None) -> int:
         del peer
         if service is not None:
             service.close()
-    threads = None
-    if not ns.no_threads:
-        tname = "tiny32" if ns.quick else "shepp_logan256"
-        eff = effective_cores()
-        threads = thread_scaling(scenes.volume(tname), frames, log)
-        threads["effective_cores"] = eff
-        log(f"# threads ({tname}): PermWeb 1->2 threads {threads['permweb_speedup']:.2f}x "
-            f"(warp {threads['permweb_warp_speedup']:.2f}x), VTK {threads['vtk_speedup']:.2f}x; "
-            f"effective cores {eff:.2f}")
+    threads = None if ns.no_threads else measure_threads(ns.quick, frames, log)
     log("")
     log(fmt_table(HEAD, table_rows(results)))
     result = {"machine": machine, "frames": frames, "tf_frames": tf_frames, "warmup": ns.warmup,
