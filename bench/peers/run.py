@@ -287,6 +287,14 @@ def markdown(result: dict) -> str:
 
 
 NOTES = """How to read it:
+* **Scenes** (bench/peers/scenes.py): sl256 / sl128 = the Shepp-Logan phantom as uint8
+  (rint(255 v)); ct = a synthetic CT-like torso, 512 x 512 x 250 uint8, 1 mm isotropic (air,
+  skin/fat, soft tissue, lungs, spine, ribs, sternum, contrast-filled aorta, patient table,
+  noise sigma 15 HU, windowed -150..1350 HU to 0..255); head = the built-in MRI head
+  (128 x 128 x 84, spacing 2 x 2 x 1.946) with the mri_head preset; dense = Shepp-Logan 256^3
+  with every voxel semi-opaque (opacity 0.003-0.006, so no ray reaches the ERT and nothing
+  can be skipped).  The ramp TF: grey v/255, opacity 0 at 12.75 rising linearly to 0.2 at
+  255.  View (30, 20, 10) degrees, the head (90, 20, 0).
 * **PermWeb ms** is the wall time of `renderer.render()` in-process (all stages that ran);
   **warp ms** its `warp_composite` stage.  **VTK ms** is the wall time of
   `vtkRenderWindow.Render()`.  The ratio is PermWeb / VTK (below 1: PermWeb faster).
@@ -321,6 +329,7 @@ NOTES = """How to read it:
   is not aligned to PermWeb's, so it has no RMS.  raw+octree = `vpRenderRawVolume` with a
   min-max octree (base node 4, range 4); preclassified = `vpRenderClassifiedVolume` on the
   run-length volume of `vpClassifyVolume`.  Voxels under 1/255 opacity are transparent.
+  VolPack has no voxel spacing: it renders the (near-isotropic) head as cubic voxels.
 * **First frame after a TF change**: before each timed frame both renderers get a new TF
   (opacity scaled by a factor just below 1, so nothing is cached) and the first frame with
   it is timed.  "PermWeb PPS that ran" lists the pre-processing stages PermWeb ran in that
