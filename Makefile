@@ -14,13 +14,19 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# VTK for the peer benchmark (and its smoke test, part of make test)
+BENCH_STAMP := $(VENV)/.bench-installed
+$(BENCH_STAMP): $(STAMP) pyproject.toml
+	$(PY) -m pip install -q -e ".[bench]"
+	touch $(BENCH_STAMP)
+
 # Debian's chromium for the Playwright browser tests (installed when running as root, as CI
-# does; elsewhere the browser tests say they were skipped and why).
+# does; without it they fail under CI=true and say they were skipped, and why, elsewhere).
 CHROMIUM := /usr/bin/chromium
 $(CHROMIUM):
 	@if [ "$$(id -u)" = 0 ]; then \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
-	  || echo "could not install chromium: browser tests will be skipped"; \
+	  || echo "could not install chromium: the browser tests will fail under CI=true, skip elsewhere"; \
 	else echo "not root: install Debian's chromium for the browser tests"; fi
 
 run: $(STAMP)
@@ -28,7 +34,7 @@ run: $(STAMP)
 
 # The whole suite, then the JIT-free pass of the kernels on small volumes.
 # pytest's exit code 5 (no tests collected) is a failure like any other non-zero code.
-test: $(STAMP) $(CHROMIUM)
+test: $(STAMP) $(BENCH_STAMP) $(CHROMIUM)
 	$(PY) -m pytest -q -p no:cacheprovider
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -p no:cacheprovider -m nojit tests/renderer
 
@@ -48,10 +54,6 @@ bench-all: $(STAMP)
 # The peer benchmark (issue 9): PermWeb against VTK's CPU ray caster and VolPack's shear-warp in
 # one run; refreshes the peers section of docs/performance.md (QUICK=1: 32^3 smoke run; SCENES="sl256 ct"
 # selects rows; SERVICE=0 skips the X-Render-Ms column). Installs the bench extra (vtk) and, as root, Debian's VolPack.
-BENCH_STAMP := $(VENV)/.bench-installed
-$(BENCH_STAMP): $(STAMP) pyproject.toml
-	$(PY) -m pip install -q -e ".[bench]"
-	touch $(BENCH_STAMP)
 VOLPACK_H := /usr/include/volpack.h
 $(VOLPACK_H):
 	@if [ "$$(id -u)" = 0 ]; then \

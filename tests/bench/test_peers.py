@@ -27,12 +27,20 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("vtk", reason="the peer benchmark needs the optional extra: pip install -e .[bench]")
+from bench.common import rms255
+from bench.peers import scenes
+from renderer import RenderParams, Volume, render
+from tests.conftest import require
 
-from bench.common import rms255  # noqa: E402
-from bench.peers import scenes  # noqa: E402
-from bench.peers.vtk_peer import VtkPeer  # noqa: E402
-from renderer import RenderParams, Volume, render  # noqa: E402
+try:
+    from bench.peers.vtk_peer import VtkPeer
+except ImportError:  # vtk missing: every test below fails under CI=true, skips elsewhere
+    VtkPeer = None
+
+
+@pytest.fixture(autouse=True)
+def _vtk_installed():
+    require(VtkPeer is not None, "vtk (the peer benchmark's VTK ray caster)", "pip install -e .[bench] (make test does)")
 from renderer.phantoms import sphere  # noqa: E402
 
 TOL = {"unshaded": 3.0, "mip": 3.0, "shaded": 10.0}
