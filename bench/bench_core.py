@@ -20,8 +20,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.machine import describe  # noqa: E402
+from renderer.params import RenderParams  # noqa: E402
 from renderer.phantoms import shepp_logan  # noqa: E402
-from renderer.pipeline import RenderParams, render  # noqa: E402
+from renderer.pipeline import render  # noqa: E402
 from renderer.volume import Volume  # noqa: E402
 
 STAGES = ("gradient", "classify", "shade", "warp_composite", "finish")

@@ -59,8 +59,9 @@ from bench.common import fmt_table, interleaved, median, twin  # noqa: E402
 from bench.machine import code_version, describe, describe_load, effective_cores  # noqa: E402
 from renderer import bricks  # noqa: E402
 from renderer.image import to_pil  # noqa: E402
+from renderer.params import RenderParams  # noqa: E402
 from renderer.phantoms import shepp_logan  # noqa: E402
-from renderer.pipeline import RenderParams, render  # noqa: E402
+from renderer.pipeline import render  # noqa: E402
 from renderer.volume import Volume  # noqa: E402
 
 SIZES = (32, 64, 128, 256)

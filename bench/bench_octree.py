@@ -40,8 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.common import fmt_table, interleaved, median, pooled_rms, rms255, twin  # noqa: E402
 from bench.machine import code_version, describe, describe_load  # noqa: E402
 from renderer import octree as octree_mod  # noqa: E402
+from renderer.params import RenderParams  # noqa: E402
 from renderer.phantoms import shepp_logan  # noqa: E402
-from renderer.pipeline import RenderParams, prepare, render  # noqa: E402
+from renderer.pipeline import prepare, render  # noqa: E402
 from renderer.volume import Volume  # noqa: E402
 
 THRESHOLDS = (0, 1, 5, 10, 50)

@@ -10,7 +10,9 @@ gradient, classify, shade (PPS), warp (VWS), composite (CS), octree, bricks (MIM
 """
 
 from .bricks import assign, merge, plan, render_bricked, render_part
-from .pipeline import PARAM_CHOICES, PARAM_RANGES, RenderParams, RenderResult, Stage, render
+from .params import PARAM_CHOICES, PARAM_RANGES, RenderParams
+from .pipeline import render
+from .record import RenderResult, Stage
 from .transfer import TransferFunction
 from .view import View
 from .volume import Volume

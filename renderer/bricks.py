@@ -32,7 +32,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import composite
-from .pipeline import RenderParams, RenderResult, Stage, prepare, render_plan, warp_stage
+from .params import RenderParams, kernel_mode
+from .pipeline import prepare, render_plan, warp_stage
+from .record import RenderResult, Stage
 from .view import Geometry, make_geometry
 from .volume import Volume
 from .warp import Subframe
@@ -171,7 +173,7 @@ def merge(parts: list[Part], params: RenderParams, grid: tuple[int, int, int] | 
     index order would merge boxes that a ray can visit as a, c, b, where over does not
     commute.)
     """
-    mode = _mode_code(params)
+    mode = kernel_mode(params)
     by_index = {q.index: q.subframe for q in parts}
     if grid is None:
         grid = _grid_of(len(parts), params, parts)
@@ -199,19 +201,10 @@ def _grid_of(n: int, params: RenderParams, parts) -> tuple[int, int, int]:
     raise ValueError("merge of several bricks needs the brick grid (plan(...)[0].grid)")
 
 
-def _mode_code(params: RenderParams) -> int:
-    from .pipeline import MODE_CODES
-    from ._kernels.raycast import MODE_OVER_POST, MODE_OVER_PRE
-
-    if params.mode == "composite":
-        return MODE_OVER_PRE if params.classification == "pre" else MODE_OVER_POST
-    return MODE_CODES[params.mode]
-
-
 def finish(volume: Volume, params: RenderParams, merged: Subframe) -> np.ndarray:
     geom = make_geometry(volume.shape, params.view, volume.spacing, params.sampling)
     st = volume.stats
-    return composite.finish(merged, geom.image_shape, _mode_code(params), st["vmin"], st["vmax"])
+    return composite.finish(merged, geom.image_shape, kernel_mode(params), st["vmin"], st["vmax"])
 
 
 def combine_stages(parts: list[Part]) -> list[Stage]:

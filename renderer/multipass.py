@@ -219,7 +219,7 @@ def render(volume, params=None, **kw) -> np.ndarray:
     from . import classify as classify_stage
     from . import shade as shade_stage
     from .gradient import gradient
-    from .pipeline import coerce_inputs, resolve_tf
+    from .params import coerce_inputs, resolve_tf
     from .view import make_geometry
 
     volume, params = coerce_inputs(volume, params, kw)

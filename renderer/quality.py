@@ -23,7 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .pipeline import RenderParams, RenderResult, render
+from .params import RenderParams
+from .pipeline import render
+from .record import RenderResult
 from .volume import Volume
 
 #: Candidate settings, roughly from fastest to most accurate.

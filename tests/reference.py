@@ -41,7 +41,7 @@ import numpy as np
 from scipy import ndimage
 
 from renderer.gradient import gradient
-from renderer.pipeline import RenderParams, coerce_inputs
+from renderer.params import RenderParams, coerce_inputs
 from renderer.transfer import TransferFunction, preset
 from renderer.view import Geometry, View, make_geometry
 from renderer.volume import Volume

@@ -7,7 +7,8 @@ from pathlib import Path
 
 from bench.common import fmt_table, interleaved, median, pooled_rms, rms255, to_reference_grid, twin
 from renderer import quality
-from renderer.pipeline import RenderParams, render
+from renderer.params import RenderParams
+from renderer.pipeline import render
 from renderer.volume import Volume
 
 from .config import Config

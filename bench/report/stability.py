@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import fmt_table, rms255
-from renderer.pipeline import RenderParams, render
+from renderer.params import RenderParams
+from renderer.pipeline import render
 from renderer.view import View, make_geometry, permute, unpermute
 from renderer.volume import Volume
 

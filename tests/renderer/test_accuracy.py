@@ -44,8 +44,9 @@ from scipy import integrate
 
 from renderer import multipass
 from renderer.accuracy import exact_line_integrals, kernel_samples, measure, owned_samples
+from renderer.params import RenderParams
 from renderer.phantoms import Cube, Sphere, cube, sphere
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.view import View, make_geometry, screen_to_data
 from renderer.volume import Volume
 from tests import reference

@@ -14,8 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from renderer import bricks
+from renderer.params import RenderParams
 from renderer.phantoms import shepp_logan
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.view import View, make_geometry, permute
 from renderer.volume import Volume
 from server.volumes import builtin_head

@@ -50,8 +50,9 @@ import pytest
 from PIL import Image
 
 from renderer.image import encode
+from renderer.params import RenderParams
 from renderer.phantoms import shepp_logan
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.volume import Volume
 
 GOLDEN_DIR = Path(__file__).resolve().parent.parent / "golden"

@@ -8,8 +8,9 @@ import itertools
 import numpy as np
 import pytest
 
+from renderer.params import RenderParams
 from renderer.phantoms import Sphere
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.transfer import ramp
 from renderer.view import rotation_matrix
 from renderer.volume import Volume

@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from renderer import pipeline
 from renderer._kernels import pps, pps_ref
+from renderer.params import MODE_CODES, RenderParams
 from renderer.phantoms import shepp_logan, sphere
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.transfer import preset
 from renderer.view import View, make_geometry, permute
 from renderer.volume import Volume
@@ -81,7 +81,7 @@ def test_kernel_owns_exactly_the_permuted_voxels(angles, shape):
     """Pull-form ownership (kernel) == push-form permutation (numpy), row by row."""
     g = make_geometry(shape, View(*angles))
     data = np.ones(shape + (1,), np.float32)
-    sub = warp_composite(data, g, pipeline.MODE_CODES["average"], 1, window=(0, 0, g.image_shape[0], g.image_shape[1]))
+    sub = warp_composite(data, g, MODE_CODES["average"], 1, window=(0, 0, g.image_shape[0], g.image_shape[1]))
     s = permute(g, grid_points(shape))
     expect = np.zeros(g.image_shape, np.int64)
     np.add.at(expect, (s[:, 1], s[:, 0]), 1)

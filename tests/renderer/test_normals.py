@@ -21,7 +21,8 @@ import pytest
 
 from renderer import normals
 from renderer._kernels import normals as nk, normals_ref
-from renderer.pipeline import RenderParams, render
+from renderer.params import RenderParams
+from renderer.pipeline import render
 from renderer.shade import Lighting
 from renderer.volume import Volume
 from server.volumes import builtin_head

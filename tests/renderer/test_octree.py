@@ -8,8 +8,9 @@ import pytest
 
 from renderer import octree
 from renderer._kernels import octree as okern, octree_ref
+from renderer.params import RenderParams
 from renderer.phantoms import shepp_logan, sphere
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.transfer import ramp
 from renderer.volume import Volume
 from server.volumes import builtin_head

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from renderer.params import RenderParams
 from renderer.phantoms import sphere
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.volume import Volume
 
 

@@ -7,8 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from renderer import quality
+from renderer.params import RenderParams
 from renderer.phantoms import shepp_logan
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.volume import Volume
 
 

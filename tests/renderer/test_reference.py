@@ -17,8 +17,9 @@ import pytest
 from scipy import ndimage
 
 from renderer.gradient import gradient
+from renderer.params import RenderParams
 from renderer.phantoms import shepp_logan, sphere
-from renderer.pipeline import RenderParams, render
+from renderer.pipeline import render
 from renderer.transfer import TransferFunction
 from renderer.view import View, make_geometry, permute
 from renderer.volume import Volume

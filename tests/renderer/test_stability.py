@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from renderer.pipeline import RenderParams, render
+from renderer.params import RenderParams
+from renderer.pipeline import render
 from renderer.volume import Volume
 from tests.conftest import SHAPES, SPECIAL_ANGLES, angle_triples
 

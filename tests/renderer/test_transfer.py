@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from renderer.pipeline import PARAM_CHOICES, RenderParams, render
+from renderer.params import PARAM_CHOICES, RenderParams
+from renderer.pipeline import render
 from renderer.transfer import (
     CT_WINDOWS,
     PRESETS,
