@@ -19,18 +19,19 @@ from ._kernels import pps_ref
 
 @dataclass(frozen=True)
 class Lighting:
+    """Blinn-Phong coefficients: ambient, diffuse, specular (each in [0, 1]) and the
+    specular exponent in [1, 256]; bounds from :data:`renderer.params.PARAM_RANGES`."""
+
     ka: float = 0.3
     kd: float = 0.6
     ks: float = 0.3
     shininess: float = 20.0
 
     def __post_init__(self) -> None:
-        for n in ("ka", "kd", "ks"):
-            v = getattr(self, n)
-            if not 0.0 <= v <= 1.0:
-                raise ValueError(f"{n} must be in [0, 1], got {v}")
-        if not 1.0 <= self.shininess <= 256.0:
-            raise ValueError(f"shininess must be in [1, 256], got {self.shininess}")
+        from .params import check_range  # params imports this module
+
+        for n in ("ka", "kd", "ks", "shininess"):
+            check_range(n, getattr(self, n))
 
 
 def headlight(R: np.ndarray) -> np.ndarray:

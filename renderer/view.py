@@ -243,10 +243,11 @@ def make_geometry(
 
     ``sampling`` >= 1 refines the virtual grid: ``h = min(spacing) / sampling``.
     """
+    from .params import check_range  # params imports this module
+
     shape = check_shape(shape_zyx)
     sp = check_spacing(spacing_zyx)
-    if not (math.isfinite(sampling) and 0.25 <= sampling <= 4.0):
-        raise ValueError(f"sampling must be in [0.25, 4], got {sampling!r}")
+    check_range("sampling", sampling)
     n = np.array(shape[::-1], dtype=np.float64)  # x, y, z
     spx = np.array(sp[::-1], dtype=np.float64)
     h = float(spx.min()) / float(sampling)
