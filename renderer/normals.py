@@ -12,8 +12,9 @@ rebuilt from the direction code and a log-scale length code (1 byte, 4.5 % steps
 interpolated as the exact path interpolates the float32 gradient.
 
 ``normals="exact"`` keeps the float32 gradient (12 bytes per voxel) and exact shading;
-``"quantized"`` stores 3 bytes per voxel.  The error of the codes against exact normals is
-measured in docs/performance.md and bench/ (it is a quality knob ``quality=auto`` can choose).
+``"quantized"`` stores 3 bytes per voxel.  Its bounds against exact normals (a code within
+0.96 degree of its normal, a rebuilt length within 3.3 %, and a rendered RMS error below a
+tenth of the zoh-vs-trilinear difference) are tests/renderer/test_normals.py's.
 """
 
 from __future__ import annotations

@@ -169,9 +169,6 @@ class View:
         deg = {"x": self.rx, "y": self.ry, "z": self.rz}
         return tuple(axis_shear(n, u, v, deg[n]) for n, u, v in AXIS_PLANES)  # type: ignore[return-value]
 
-    def is_axis_aligned(self) -> bool:
-        return all(reduce_angle(a) % 90.0 == 0.0 for a in (self.rx, self.ry, self.rz))
-
 
 @dataclass(frozen=True)
 class Geometry:
@@ -212,10 +209,6 @@ class Geometry:
     def image_shape(self) -> tuple[int, int]:
         """(rows, cols) of the rendered image = (screen y, screen x)."""
         return int(self.ns[1]), int(self.ns[0])
-
-    @property
-    def step_mm(self) -> float:
-        return self.h
 
 
 def check_shape(shape) -> tuple[int, int, int]:
@@ -299,8 +292,9 @@ def make_geometry(
 
 
 # --------------------------------------------------------------------------------------
-# The permutation in plain numpy (vectorised over points).  The numba kernels carry their
-# own scalar copy in renderer/_kernels/permutation.py, tested against this one.
+# The permutation in plain numpy (vectorised over points).  The numba warp kernel applies
+# the inverse shears per screen voxel itself (renderer/_kernels/raycast.py, _unshear);
+# its ownership is checked against permute() by renderer.accuracy.kernel_samples.
 # --------------------------------------------------------------------------------------
 
 
