@@ -1,6 +1,6 @@
 """Synthetic volumes with analytic definitions, for tests, benchmarks and the demo list.
 
-Each ``Shape`` has ``value(p)`` at data-index points ``p`` ([..., 3], x y z) and
+Each :class:`Shape` has ``value(p)`` at data-index points ``p`` ([..., 3], x y z) and
 ``volume(shape_zyx)`` sampling that function at voxel centres.  Sphere and cube have a
 linear edge ramp of ``width`` voxels so that their point values and line integrals are
 smooth and exactly known (:func:`sphere_line_integral`).
@@ -23,36 +23,46 @@ def _centre(shape_zyx):
     return (np.array(shape_zyx[::-1], dtype=np.float64) - 1.0) / 2.0
 
 
+def _ramp(edge: float, width: float, dist):
+    """1 up to ``edge - width / 2``, 0 from ``edge + width / 2``, linear in between."""
+    return np.clip((edge + width / 2.0 - dist) / width, 0.0, 1.0)
+
+
 @dataclass(frozen=True)
-class Sphere:
-    """Density 1 inside ``radius``, linear ramp of ``width`` across the surface, 0 outside."""
+class Shape:
+    """An analytic density about ``centre`` (data index, x y z): :meth:`value` at data-index
+    points ``p`` ([..., 3], x y z)."""
 
     centre: tuple[float, float, float]
+
+    def value(self, p):
+        raise NotImplementedError
+
+    def volume(self, shape_zyx, dtype=np.float32):
+        """:meth:`value` sampled at the voxel centres of a ``shape_zyx`` grid."""
+        return self.value(_grid(shape_zyx)).astype(dtype)
+
+
+@dataclass(frozen=True)
+class Sphere(Shape):
+    """Density 1 inside ``radius``, linear ramp of ``width`` across the surface, 0 outside."""
+
     radius: float
     width: float = 1.0
 
     def value(self, p):
-        r = np.linalg.norm(np.asarray(p, dtype=np.float64) - self.centre, axis=-1)
-        return np.clip((self.radius + self.width / 2.0 - r) / self.width, 0.0, 1.0)
-
-    def volume(self, shape_zyx, dtype=np.float32):
-        return self.value(_grid(shape_zyx)).astype(dtype)
+        return _ramp(self.radius, self.width, np.linalg.norm(np.asarray(p, dtype=np.float64) - self.centre, axis=-1))
 
 
 @dataclass(frozen=True)
-class Cube:
+class Cube(Shape):
     """Axis-aligned box of half-edge ``half``, product of per-axis linear edge ramps."""
 
-    centre: tuple[float, float, float]
     half: float
     width: float = 1.0
 
     def value(self, p):
-        d = np.abs(np.asarray(p, dtype=np.float64) - self.centre)
-        return np.prod(np.clip((self.half + self.width / 2.0 - d) / self.width, 0.0, 1.0), axis=-1)
-
-    def volume(self, shape_zyx, dtype=np.float32):
-        return self.value(_grid(shape_zyx)).astype(dtype)
+        return np.prod(_ramp(self.half, self.width, np.abs(np.asarray(p, dtype=np.float64) - self.centre)), axis=-1)
 
 
 def sphere(n: int = 64, radius_frac: float = 0.35, width: float = 1.0) -> tuple[np.ndarray, Sphere]:
