@@ -143,6 +143,7 @@ def _cached(volume: Volume, key, build):
 
 
 def _leaf_stats(sc: _Scope, data: np.ndarray):
+    """The octree leaves' per-channel (min, max) of ``data`` [nz, ny, nx, C], cached per region."""
     key = ("leafstats", sc.backend, sc.rkey, data.shape[3])
     return _cached(sc.volume, key, lambda: octree_stage.leaf_stats(data, sc.backend))[0]
 
@@ -271,6 +272,8 @@ def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, da
 
 
 def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats):
+    """(tree or None, Stage): the composite leaves over ``src`` from the cache or built; not
+    used under ``octree=auto`` where fewer than ``MIN_EMPTY_FRACTION`` of them are empty."""
     p = sc.params
     if p.octree == "off":
         return None, Stage("octree", "skipped", 0.0, "octree off")

@@ -17,6 +17,9 @@ from .view import Geometry
 
 @dataclass
 class Stage:
+    """One stage's record: ``name`` (gradient, classify, ...), ``status``, wall-clock ``ms``
+    and ``why`` it ran, came from a cache or was skipped."""
+
     name: str
     status: str  # "ran", "cached" or "skipped"
     ms: float = 0.0
@@ -25,6 +28,9 @@ class Stage:
 
 @dataclass
 class RenderResult:
+    """One frame: the image, the stage record in pipeline order, the geometry it was
+    rendered with and the sample counts; ``info`` holds extras (octree use, bricks)."""
+
     image: np.ndarray  # float32 [rows, cols, 4], premultiplied RGBA, rows = screen y
     stages: list[Stage]
     geometry: Geometry
