@@ -47,6 +47,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
 
 MODE_OVER_PRE = 0
@@ -54,9 +55,6 @@ MODE_OVER_POST = 1
 MODE_MIP = 2
 MODE_MINIP = 3
 MODE_AVERAGE = 4
-
-FILTER_ZOH = 0
-FILTER_TRILINEAR = 1
 
 ZNONE = np.int32(2**31 - 1)
 
@@ -83,176 +81,6 @@ def _unshear(pu, pv, a, b, flip):
     if flip:
         return -pu, -pv
     return pu, pv
-
-
-@njit(inline="always")
-def _axis(x, n):
-    """Clamp-to-edge cell lookup: (i0, i1, frac) with i0 <= x <= i1 inside [0, n-1]."""
-    if x <= 0.0:
-        return 0, 0, 0.0
-    hi = n - 1
-    if x >= hi:
-        return hi, hi, 0.0
-    i0 = int(x)  # x > 0 here, so truncation is floor
-    return i0, i0 + 1, x - i0
-
-
-@njit(inline="always")
-def _nearest(x, n):
-    if x <= 0.0:
-        return 0
-    i = int(x + 0.5)  # x + 0.5 > 0, so truncation is floor
-    if i > n - 1:
-        return n - 1
-    return i
-
-
-@njit(inline="always")
-def _tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, w11):
-    """Trilinear blend of the 8 corners d[z y x] (this exact order of operations is shared
-    by every sampling path, so they agree bit for bit)."""
-    return (d000 * gx + d001 * fx) * w00 + (d010 * gx + d011 * fx) * w01 + (d100 * gx + d101 * fx) * w10 + (
-        d110 * gx + d111 * fx
-    ) * w11
-
-
-@njit(inline="always")
-def _rgb(vtab, k):
-    return np.float64(vtab[k, 0]), np.float64(vtab[k, 1]), np.float64(vtab[k, 2])
-
-
-@njit(inline="always")
-def _shaded_rgb(vtab, stab, normals, k, z, y, x):
-    """The shaded premultiplied colour of voxel (z, y, x) whose value row is k: each channel
-    ``min(c * (ka + kd |N.L|) + a * ks |N.L|^p, a)`` from this frame's table of its code."""
-    a = np.float64(vtab[k, 3])
-    n = normals[z, y, x]
-    f = np.float64(stab[n, 0])
-    sp = a * np.float64(stab[n, 1])
-    r = np.float64(vtab[k, 0]) * f + sp
-    g = np.float64(vtab[k, 1]) * f + sp
-    b = np.float64(vtab[k, 2]) * f + sp
-    return (r if r < a else a), (g if g < a else a), (b if b < a else a)
-
-
-@njit(inline="always")
-def _gradient(ntab, mtab, normals, gmag, z, y, x):
-    """The gradient rebuilt from voxel (z, y, x)'s direction and length codes."""
-    n = normals[z, y, x]
-    m = np.float64(mtab[gmag[z, y, x]])
-    return np.float64(ntab[n, 0]) * m, np.float64(ntab[n, 1]) * m, np.float64(ntab[n, 2]) * m
-
-
-@njit(inline="always")
-def _tri_ch(data, c, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
-    return _tri(
-        data[z0, y0, x0, c], data[z0, y0, x1, c], data[z0, y1, x0, c], data[z0, y1, x1, c],
-        data[z1, y0, x0, c], data[z1, y0, x1, c], data[z1, y1, x0, c], data[z1, y1, x1, c],
-        gx, fx, w00, w01, w10, w11,
-    )
-
-
-@njit(inline="always")
-def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
-           table_mode, shade_corners):
-    """Sample data[z, y, x, :] at data index (px, py, pz); returns 4 float64 channels.
-
-    ``table_mode`` 0: ``ch`` (1 or 4) channels as stored; 1: the 4 premultiplied channels of
-    integer scalars classified per corner through ``vtab`` (shaded per corner if
-    ``shade_corners``); 2: the scalar and the interpolated gradient of the corners'
-    quantised gradients (direction ``ntab[normals]``, length ``mtab[gmag]``).
-    ``alpha_first`` (premultiplied RGBA): alpha is sampled first and, where it is 0, the
-    colours are not read: non-negative weights make them exactly 0 too.
-    """
-    nz, ny, nx = data.shape[0], data.shape[1], data.shape[2]
-    if filt == FILTER_ZOH:
-        ix = _nearest(px, nx)
-        iy = _nearest(py, ny)
-        iz = _nearest(pz, nz)
-        if table_mode == 1:
-            k = int(data[iz, iy, ix, 0]) - vbase
-            a = np.float64(vtab[k, 3])
-            if shade_corners:
-                r, g, b = _shaded_rgb(vtab, stab, normals, k, iz, iy, ix)
-            else:
-                r, g, b = _rgb(vtab, k)
-            return r, g, b, a
-        v0 = np.float64(data[iz, iy, ix, 0])
-        if table_mode == 2:
-            gx_, gy_, gz_ = _gradient(ntab, mtab, normals, gmag, iz, iy, ix)
-            return v0, gx_, gy_, gz_
-        if ch == 4:
-            return v0, np.float64(data[iz, iy, ix, 1]), np.float64(data[iz, iy, ix, 2]), np.float64(data[iz, iy, ix, 3])
-        return v0, 0.0, 0.0, 0.0
-    x0, x1, fx = _axis(px, nx)
-    y0, y1, fy = _axis(py, ny)
-    z0, z1, fz = _axis(pz, nz)
-    gx = 1.0 - fx
-    w00 = (1.0 - fy) * (1.0 - fz)
-    w01 = fy * (1.0 - fz)
-    w10 = (1.0 - fy) * fz
-    w11 = fy * fz
-    if table_mode == 1:
-        k000 = int(data[z0, y0, x0, 0]) - vbase
-        k001 = int(data[z0, y0, x1, 0]) - vbase
-        k010 = int(data[z0, y1, x0, 0]) - vbase
-        k011 = int(data[z0, y1, x1, 0]) - vbase
-        k100 = int(data[z1, y0, x0, 0]) - vbase
-        k101 = int(data[z1, y0, x1, 0]) - vbase
-        k110 = int(data[z1, y1, x0, 0]) - vbase
-        k111 = int(data[z1, y1, x1, 0]) - vbase
-        a = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
-                 vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
-        if a <= 0.0:
-            return 0.0, 0.0, 0.0, a
-        if shade_corners:
-            r000, g000, b000 = _shaded_rgb(vtab, stab, normals, k000, z0, y0, x0)
-            r001, g001, b001 = _shaded_rgb(vtab, stab, normals, k001, z0, y0, x1)
-            r010, g010, b010 = _shaded_rgb(vtab, stab, normals, k010, z0, y1, x0)
-            r011, g011, b011 = _shaded_rgb(vtab, stab, normals, k011, z0, y1, x1)
-            r100, g100, b100 = _shaded_rgb(vtab, stab, normals, k100, z1, y0, x0)
-            r101, g101, b101 = _shaded_rgb(vtab, stab, normals, k101, z1, y0, x1)
-            r110, g110, b110 = _shaded_rgb(vtab, stab, normals, k110, z1, y1, x0)
-            r111, g111, b111 = _shaded_rgb(vtab, stab, normals, k111, z1, y1, x1)
-        else:
-            r000, g000, b000 = _rgb(vtab, k000)
-            r001, g001, b001 = _rgb(vtab, k001)
-            r010, g010, b010 = _rgb(vtab, k010)
-            r011, g011, b011 = _rgb(vtab, k011)
-            r100, g100, b100 = _rgb(vtab, k100)
-            r101, g101, b101 = _rgb(vtab, k101)
-            r110, g110, b110 = _rgb(vtab, k110)
-            r111, g111, b111 = _rgb(vtab, k111)
-        return (
-            _tri(r000, r001, r010, r011, r100, r101, r110, r111, gx, fx, w00, w01, w10, w11),
-            _tri(g000, g001, g010, g011, g100, g101, g110, g111, gx, fx, w00, w01, w10, w11),
-            _tri(b000, b001, b010, b011, b100, b101, b110, b111, gx, fx, w00, w01, w10, w11),
-            a,
-        )
-    if ch == 1 or table_mode == 2:
-        v0 = _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
-        if table_mode != 2:
-            return v0, 0.0, 0.0, 0.0
-        ux000, uy000, uz000 = _gradient(ntab, mtab, normals, gmag, z0, y0, x0)
-        ux001, uy001, uz001 = _gradient(ntab, mtab, normals, gmag, z0, y0, x1)
-        ux010, uy010, uz010 = _gradient(ntab, mtab, normals, gmag, z0, y1, x0)
-        ux011, uy011, uz011 = _gradient(ntab, mtab, normals, gmag, z0, y1, x1)
-        ux100, uy100, uz100 = _gradient(ntab, mtab, normals, gmag, z1, y0, x0)
-        ux101, uy101, uz101 = _gradient(ntab, mtab, normals, gmag, z1, y0, x1)
-        ux110, uy110, uz110 = _gradient(ntab, mtab, normals, gmag, z1, y1, x0)
-        ux111, uy111, uz111 = _gradient(ntab, mtab, normals, gmag, z1, y1, x1)
-        return (
-            v0,
-            _tri(ux000, ux001, ux010, ux011, ux100, ux101, ux110, ux111, gx, fx, w00, w01, w10, w11),
-            _tri(uy000, uy001, uy010, uy011, uy100, uy101, uy110, uy111, gx, fx, w00, w01, w10, w11),
-            _tri(uz000, uz001, uz010, uz011, uz100, uz101, uz110, uz111, gx, fx, w00, w01, w10, w11),
-        )
-    a = _tri_ch(data, 3, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
-    if alpha_first and a <= 0.0:
-        return 0.0, 0.0, 0.0, a
-    return (_tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11),
-            _tri_ch(data, 1, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11),
-            _tri_ch(data, 2, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11), a)
 
 
 @njit(inline="always")

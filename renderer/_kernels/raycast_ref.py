@@ -12,60 +12,8 @@ import numpy as np
 
 from ..view import unpermute_table
 from .shading_ref import lut_lookup, shade_factor
-from .raycast import FILTER_ZOH, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE, ZNONE
-
-
-def sample_points(data, p, filt, corner=None):
-    """Clamp-to-edge zoh/trilinear of data[z, y, x, :] at data indices p [M, 3] (x, y, z).
-
-    ``corner(iz, iy, ix)`` -> [M, C] replaces the voxel read (per-corner classification)."""
-    shape = np.array(data.shape[2::-1])  # nx, ny, nz
-    if corner is None:
-        d = data.astype(np.float64)
-        corner = lambda iz, iy, ix: d[iz, iy, ix]  # noqa: E731
-    if filt == FILTER_ZOH:
-        i = np.clip(np.floor(p + 0.5).astype(np.int64), 0, shape - 1)
-        return corner(i[:, 2], i[:, 1], i[:, 0])
-    x = np.clip(p, 0.0, shape - 1.0)
-    i0 = np.floor(x).astype(np.int64)
-    i1 = np.minimum(i0 + 1, shape - 1)
-    f = x - i0
-    out = 0.0
-    for cz in (0, 1):
-        wz = f[:, 2] if cz else 1.0 - f[:, 2]
-        iz = i1[:, 2] if cz else i0[:, 2]
-        for cy in (0, 1):
-            wy = f[:, 1] if cy else 1.0 - f[:, 1]
-            iy = i1[:, 1] if cy else i0[:, 1]
-            for cx in (0, 1):
-                wx = f[:, 0] if cx else 1.0 - f[:, 0]
-                ix = i1[:, 0] if cx else i0[:, 0]
-                out = out + (wx * wy * wz)[:, None] * corner(iz, iy, ix)
-    return out
-
-
-def _corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, stab):
-    """The per-corner read of the kernel's table modes (see raycast.sample), or None."""
-    if mode == MODE_OVER_PRE and data.shape[3] == 1:
-        vt = vtab.astype(np.float64)
-
-        def pre(iz, iy, ix):
-            rgba = vt[data[iz, iy, ix, 0].astype(np.int64) - vbase]
-            if shading:
-                st = stab.astype(np.float64)[normals[iz, iy, ix]]
-                a = rgba[:, 3:4]
-                rgb = np.minimum(rgba[:, :3] * st[:, :1] + a * st[:, 1:2], a)
-                rgba = np.concatenate([rgb, a], axis=-1)
-            return rgba
-        return pre
-    if mode == MODE_OVER_POST and shading and ntab.shape[0] > 0:
-        d = data.astype(np.float64)
-
-        def post(iz, iy, ix):
-            g = ntab.astype(np.float64)[normals[iz, iy, ix]] * mtab.astype(np.float64)[gmag[iz, iy, ix]][:, None]
-            return np.concatenate([d[iz, iy, ix, :1], g], axis=-1)
-        return post
-    return None
+from .raycast import MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE, ZNONE
+from .sampling_ref import corner_reader, sample_points
 
 
 def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z, filt, mode,
@@ -74,7 +22,7 @@ def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, h
                    row0, col0, out, zfirst, counts, nthreads=1):
     """The octree arguments are accepted and ignored: this twin never skips, so it is also
     the reference the octree-accelerated kernel is held to."""
-    corner = _corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, stab)
+    corner = corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, stab)
     rows, cols = out.shape[:2]
     sy, sx = np.mgrid[row0:row0 + rows, col0:col0 + cols]
     acc = np.zeros((rows, cols, 4))

@@ -13,26 +13,6 @@ from numba import njit
 
 
 @njit(inline="always")
-def lut_lookup(lut, lut_lo, lut_scale, v, rgba):
-    """Piecewise-linear table lookup into ``rgba[4]``: ``lut`` float32 [K, 4] holds
-    (r, g, b, a) at K equally spaced values, value v sits at index ``(v - lut_lo) * lut_scale``
-    (clamped to the ends; NaN maps to the first node)."""
-    k = lut.shape[0]
-    t = (v - lut_lo) * lut_scale
-    if not (t > 0.0):  # also catches NaN
-        t = 0.0
-    if t > k - 1:
-        t = k - 1.0
-    i = int(t)
-    if i >= k - 1:
-        i = k - 2 if k > 1 else 0
-    f = t - i
-    j = i + 1 if k > 1 else 0
-    for c in range(4):
-        rgba[c] = lut[i, c] * (1.0 - f) + lut[j, c] * f
-
-
-@njit(inline="always")
 def lut_rgba(lut, lut_lo, lut_scale, v):
     """:func:`lut_lookup` returning the 4 float64 values (r, g, b, a) instead of filling an array."""
     k = lut.shape[0]
@@ -49,6 +29,14 @@ def lut_rgba(lut, lut_lo, lut_scale, v):
     g = 1.0 - f
     return (lut[i, 0] * g + lut[j, 0] * f, lut[i, 1] * g + lut[j, 1] * f,
             lut[i, 2] * g + lut[j, 2] * f, lut[i, 3] * g + lut[j, 3] * f)
+
+
+@njit(inline="always")
+def lut_lookup(lut, lut_lo, lut_scale, v, rgba):
+    """Piecewise-linear table lookup into ``rgba[4]``: ``lut`` float32 [K, 4] holds
+    (r, g, b, a) at K equally spaced values, value v sits at index ``(v - lut_lo) * lut_scale``
+    (clamped to the ends; NaN maps to the first node)."""
+    rgba[0], rgba[1], rgba[2], rgba[3] = lut_rgba(lut, lut_lo, lut_scale, v)
 
 
 @njit(inline="always")
