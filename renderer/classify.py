@@ -43,7 +43,7 @@ MAX_TABLE_VALUES = 1 << 16
 
 
 def value_table(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, backend: str = "numba"):
-    """(vtab float32 [V, 4], vbase) with vtab[i] the premultiplied classification of value
+    """(vtab float64 [V, 4], vbase) with vtab[i] the premultiplied classification of value
     ``vbase + i``, for integer volumes whose values span at most ``MAX_TABLE_VALUES``; None
     otherwise.  Each row is exactly the float32 that :func:`classify` stores for a voxel of
     that value, so classifying per corner in the warp gives the pre-classified image without
@@ -61,4 +61,5 @@ def value_table(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, b
     lut, lo, scale = table(volume, tf, step_ratio)
     out = np.empty((vtop - vbase + 1, 4), dtype=np.float32)
     (shading if backend == "numba" else shading_ref).value_table(lut, lo, scale, vbase, out)
-    return volume.cache.put(key, (out, vbase))
+    # float64 rows holding the float32 values exactly: the warp reads them without converting
+    return volume.cache.put(key, (out.astype(np.float64), vbase))

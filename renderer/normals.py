@@ -66,8 +66,8 @@ def lg_min_for(volume) -> float:
 
 @lru_cache(maxsize=1)
 def direction_table() -> np.ndarray:
-    """float32 [CODES, 3]: the gradient direction (-N) of each code; 0 for FLAT and unused."""
-    out = np.zeros((CODES, 3), dtype=np.float32)
+    """float64 [CODES, 3]: the gradient direction (-N) of each code; 0 for FLAT and unused."""
+    out = np.zeros((CODES, 3), dtype=np.float64)
     out[: kern.Q * kern.Q] = -normals_ref.decode(np.arange(kern.Q * kern.Q))
     return out
 
@@ -95,5 +95,6 @@ def shading_table(light, lighting, backend: str = "numba") -> np.ndarray:
     """float32 [CODES, 2]: (ka + kd |N.L|, ks |N.L|^shininess) per code for the headlight."""
     out = np.empty((CODES, 2), dtype=np.float32)
     (kern.shading_table if backend == "numba" else normals_ref.shading_table)(
-        np.asarray(light, dtype=np.float64), lighting.ka, lighting.kd, lighting.ks, lighting.shininess, out)
+        direction_table(), np.asarray(light, dtype=np.float64), lighting.ka, lighting.kd, lighting.ks,
+        lighting.shininess, out)
     return out

@@ -61,6 +61,7 @@ class Octree:
     pyr_off: np.ndarray = None  # type: ignore[assignment]  # filled by __post_init__
     pyr_dims: np.ndarray = None  # type: ignore[assignment]
     pyr_empty: np.ndarray = None  # type: ignore[assignment]
+    pyr_busy: np.ndarray = None  # type: ignore[assignment]
     pyr_min: np.ndarray = None  # type: ignore[assignment]
     pyr_max: np.ndarray = None  # type: ignore[assignment]
 
@@ -68,16 +69,17 @@ class Octree:
         """The node pyramid over the leaves (level l: nodes of 2**l leaves per axis), flat."""
         if self.pyr_off is not None:
             return
-        levels = [(self.flag == LEAF_EMPTY, self.leaf_min, self.leaf_max)]
+        levels = [(self.flag == LEAF_EMPTY, self.flag == LEAF_SAMPLE, self.leaf_min, self.leaf_max)]
         while levels[-1][0].size > 1:
             levels.append(tuple(_halve(a, pad, fn) for a, pad, fn in
-                                zip(levels[-1], (True, np.inf, -np.inf), (np.all, np.min, np.max))))
+                                zip(levels[-1], (True, True, np.inf, -np.inf), (np.all, np.all, np.min, np.max))))
         self.pyr_dims = np.array([lv[0].shape for lv in levels], dtype=np.int64)
         sizes = [lv[0].size for lv in levels]
         self.pyr_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         self.pyr_empty = np.concatenate([lv[0].ravel() for lv in levels]).astype(np.uint8)
-        self.pyr_min = np.concatenate([lv[1].ravel() for lv in levels]).astype(np.float64)
-        self.pyr_max = np.concatenate([lv[2].ravel() for lv in levels]).astype(np.float64)
+        self.pyr_busy = np.concatenate([lv[1].ravel() for lv in levels]).astype(np.uint8)
+        self.pyr_min = np.concatenate([lv[2].ravel() for lv in levels]).astype(np.float64)
+        self.pyr_max = np.concatenate([lv[3].ravel() for lv in levels]).astype(np.float64)
 
     @property
     def leaf_shift(self) -> int:
@@ -183,9 +185,14 @@ def minmax(stats) -> Octree:
 
 
 def without_shortcut(tree: Octree) -> Octree:
-    """The same leaves with the homogeneous shortcut off (a shaded leaf is not constant)."""
-    flag = np.where(tree.flag == LEAF_HOMOGENEOUS, LEAF_SAMPLE, tree.flag).astype(np.uint8)
-    return replace(tree, flag=flag)  # same emptiness: the pyramid is reused
+    """The same leaves with the homogeneous shortcut off (a shaded leaf is not constant);
+    built once per tree and kept on it, since the tree is cached and shading asks per frame."""
+    plain = tree.__dict__.get("_plain")
+    if plain is None:
+        flag = np.where(tree.flag == LEAF_HOMOGENEOUS, LEAF_SAMPLE, tree.flag).astype(np.uint8)
+        plain = replace(tree, flag=flag, pyr_off=None)  # pyramid rebuilt: more leaves are plain
+        tree.__dict__["_plain"] = plain
+    return plain
 
 
 def disabled() -> Octree:

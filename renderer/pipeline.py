@@ -251,8 +251,9 @@ def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, da
             why = "average visits every sample" if p.octree != "off" else "octree off"
             return None, Stage("octree", "skipped", 0.0, why)
         clock = Clock()
-        tree = octree_stage.minmax(_leaf_stats(sc, sc.scalar))
-        return tree, Stage("octree", "ran", clock.lap(), f"{p.mode}: leaps over leaves that cannot change the ray")
+        tree, status = _cached(sc.volume, ("minmax-tree", sc.backend, sc.rkey),
+                               lambda: octree_stage.minmax(_leaf_stats(sc, sc.scalar)))
+        return tree, Stage("octree", status, clock.lap(), f"{p.mode}: leaps over leaves that cannot change the ray")
     step = float(sc.step_ratio)
     stats = None
     if classes.vtab is not None:

@@ -86,7 +86,7 @@ def warp_composite(
     data4: [nz, ny, nx, C] (C = 4 premultiplied RGBA for pre-classification; 1 scalar or
     4 = scalar + gradient for post-classification and the projection modes), possibly a
     sub-array starting at data index ``data_off`` (x, y, z); ``tree``: an
-    :class:`renderer.octree.Octree` over ``data4`` or None.  ``vtab`` float32 [V, 4]: the
+    :class:`renderer.octree.Octree` over ``data4`` or None.  ``vtab`` float64 [V, 4]: the
     premultiplied classification of integer values ``vbase + i``, for pre-classification of
     scalar ``data4`` (C = 1) per corner; ``quant`` the :class:`renderer.normals.Quantised`
     gradients over ``data4`` and ``stab`` float32 [N, 2] this frame's shading table per code
@@ -103,16 +103,20 @@ def warp_composite(
     counts = np.zeros((rows, 3), dtype=np.int64)
     use_tree = tree is not None
     t = tree if use_tree else disabled()
-    vtab = np.zeros((0, 4), np.float32) if vtab is None else vtab
+    vtab = np.zeros((0, 4), np.float64) if vtab is None else vtab
     codes = np.zeros((1, 1, 1), np.uint16) if quant is None else quant.codes
     mags = np.zeros((1, 1, 1), np.uint8) if quant is None else quant.mags
     stab = np.zeros((0, 2), np.float32) if stab is None else stab
     if quant is not None and shading and mode == raycast.MODE_OVER_POST:
         ntab, mtab = normals_stage.direction_table(), quant.length_table()
     else:
-        ntab, mtab = np.zeros((0, 3), np.float32), np.zeros(256, np.float32)
+        ntab, mtab = np.zeros((0, 3), np.float64), np.zeros(256, np.float32)
     if lut is None:
         lut = np.zeros((2, 4), dtype=np.float32)
+    # The kernel reads its tables as float64 (no conversion per corner; the float32 values
+    # are exact in float64, so the results are the same): small, converted per frame, or
+    # cached as float64 (vtab, ntab).
+    lut, stab, mtab = (np.ascontiguousarray(a, dtype=np.float64) for a in (lut, stab, mtab))
     light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
     ka, kd, ks, sh = (0.0, 0.0, 0.0, 1.0) if lighting is None else (lighting.ka, lighting.kd, lighting.ks, lighting.shininess)
     kern = raycast.warp_composite if backend == "numba" else raycast_ref.warp_composite
@@ -122,7 +126,7 @@ def warp_composite(
             geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
             int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase),
             codes, mags, ntab, mtab, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
-            use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.pyr_empty, t.pyr_min, t.pyr_max,
+            use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.pyr_empty, t.pyr_busy, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts, int(numba.get_num_threads()),
         )
     return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))

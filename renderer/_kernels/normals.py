@@ -45,20 +45,6 @@ def encode_one(gx, gy, gz):
 
 
 @njit(inline="always")
-def decode_one(code):
-    """Unit normal (x, y, z) of a code below Q * Q."""
-    iu = code // Q
-    iv = code - iu * Q
-    u = iu / (Q - 1) * 2.0 - 1.0
-    v = iv / (Q - 1) * 2.0 - 1.0
-    z = 1.0 - abs(u) - abs(v)
-    if z < 0.0:
-        u, v = (1.0 - abs(v)) * _sign(u), (1.0 - abs(u)) * _sign(v)
-    inv = 1.0 / math.sqrt(u * u + v * v + z * z)
-    return u * inv, v * inv, z * inv
-
-
-@njit(inline="always")
 def magnitude_code(gx, gy, gz, lg_min):
     g2 = gx * gx + gy * gy + gz * gz
     if g2 < 1e-20:
@@ -81,14 +67,29 @@ def encode(grad, lg_min, out, mag):
                 mag[z, y, x] = magnitude_code(gx, gy, gz, lg_min)
 
 
+@njit(inline="always")
+def power(x, p):
+    """x ** p; by squaring when p is a whole number (the usual shininess), else pow()."""
+    n = int(p)
+    if n != p or n > 1024:
+        return x**p
+    r = 1.0
+    while n > 0:
+        if n & 1:
+            r *= x
+        x *= x
+        n >>= 1
+    return r
+
+
 @njit(parallel=True, cache=True)
-def shading_table(light, ka, kd, ks, shininess, out):
-    """out[code] float32 (ambient + diffuse, specular) of the two-sided headlight."""
+def shading_table(directions, light, ka, kd, ks, shininess, out):
+    """out[code] float32 (ambient + diffuse, specular) of the two-sided headlight, for the
+    unit directions float64 [CODES, 3] of the codes (only |N.L| matters: two-sided)."""
     for code in prange(Q * Q):
-        x, y, z = decode_one(code)
-        ndl = abs(x * light[0] + y * light[1] + z * light[2])
+        ndl = abs(directions[code, 0] * light[0] + directions[code, 1] * light[1] + directions[code, 2] * light[2])
         out[code, 0] = ka + kd * ndl
-        out[code, 1] = ks * ndl**shininess if ks > 0.0 else 0.0
+        out[code, 1] = ks * power(ndl, shininess) if ks > 0.0 else 0.0
     for code in range(Q * Q, FLAT):
         out[code, 0] = ka + kd
         out[code, 1] = 0.0

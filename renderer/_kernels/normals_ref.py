@@ -41,8 +41,8 @@ def decode(codes):
     return n / np.sqrt((n * n).sum(-1, keepdims=True))
 
 
-def shading_table(light, ka, kd, ks, shininess, out):
-    n = decode(np.arange(Q * Q))
+def shading_table(directions, light, ka, kd, ks, shininess, out):
+    n = directions[: Q * Q]
     ndl = np.abs(n @ np.asarray(light, dtype=np.float64))
     out[: Q * Q, 0] = ka + kd * ndl
     out[: Q * Q, 1] = ks * ndl**shininess if ks > 0 else 0.0

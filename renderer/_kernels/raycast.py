@@ -18,7 +18,8 @@ Empty space, per ray.  With ``use_tree`` the ray is cut into runs of one octree 
 it reads).  The leaf of a run's first sample is found exactly as for a single sample; if the
 leaf can be skipped (empty, or for MIP / MinIP a maximum (minimum) that cannot change the
 ray's running value) the ray climbs to the largest such node of the pyramid and leaps to
-where it leaves it; otherwise it samples to the leaf's exit.  A run ends 1e-7 of a step
+where it leaves it; otherwise it samples to the exit of the leaf, or (composite modes) of
+the largest node all of whose leaves are plain sampled leaves.  A run ends 1e-7 of a step
 before the exit, so a sample on a face is re-tested on its own.  Homogeneous leaves yield
 their constant.
 
@@ -151,7 +152,7 @@ def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, normals, gmag, ntab, mtab, stab,
     shading, light, ka, kd, ks, shininess, ert,
-    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, pyr_empty, pyr_min, pyr_max,
+    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, pyr_empty, pyr_busy, pyr_min, pyr_max,
     row0, col0, out, zfirst, counts, nthreads,
 ):
     """Render the rays of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
@@ -176,17 +177,17 @@ def warp_composite(
         Screen depth: rays run over sz in [0, ns_z).
     filt, mode : int
         ``FILTER_*`` and ``MODE_*``.
-    lut, lut_lo, lut_scale : float32 [K, 4], float, float
+    lut, lut_lo, lut_scale : float64 [K, 4], float, float
         Post-classification table (value v at index (v - lut_lo) * lut_scale).
-    vtab, vbase : float32 [V, 4], int
+    vtab, vbase : float64 [V, 4], int
         Per-value premultiplied classification for pre-classification of integer scalars
         (``data`` with C = 1); V = 0 otherwise.
     normals, gmag : uint16 [nz, ny, nx], uint8 [nz, ny, nx]
         Quantised gradient per voxel of ``data``: direction code and log-scale length code.
-    ntab, mtab : float32 [N, 3], float32 [256]
+    ntab, mtab : float64 [N, 3], float64 [256]
         Gradient direction per code (the negated unit normal) and length per length code;
         N = 0 unless post-classified shading uses them.
-    stab : float32 [N, 2]
+    stab : float64 [N, 2]
         This frame's shading table per direction code (pre-classified shading per corner);
         N = 0 unless used.
     shading : bool
@@ -206,6 +207,8 @@ def warp_composite(
         ``pyr_dims[l]`` (z, y, x) and starts at ``pyr_off[l]`` in the flat arrays below.
     pyr_empty : uint8 [sum of level sizes]
         1 where every leaf of the node is empty (composite modes).
+    pyr_busy : uint8 [sum of level sizes]
+        1 where every leaf of the node is sampled (``LEAF_SAMPLE``): a run goes on through it.
     pyr_min, pyr_max : float64 [sum of level sizes]
         Scalar range per node, for the MIP / MinIP leaps.
     row0, col0 : int
@@ -303,6 +306,15 @@ def warp_composite(
                             break
                         lev = l1
                     node = lev if lev >= 0 else 0
+                    if lev < 0 and composite:
+                        # a leaf that must be sampled: run on to the exit of the largest node
+                        # all of whose leaves are sampled (no leaf to leap, none homogeneous)
+                        while node + 1 < nlev:
+                            l1 = node + 1
+                            k = pyr_off[l1] + ((bzl >> l1) * pyr_dims[l1, 1] + (byl >> l1)) * pyr_dims[l1, 2] + (bxl >> l1)
+                            if pyr_busy[k] == 0:
+                                break
+                            node = l1
                     edge = bsize << node
                     t = _exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
                     t = min(t, _exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
