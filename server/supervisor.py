@@ -183,9 +183,11 @@ class Supervisor:
                     self._job_finished(w, m)
                 elif m.type in (MsgType.VOLUME_ADDED, MsgType.VOLUME_DROPPED):
                     w.control = max(0, w.control - 1)
-                    if m.header.get("error"):
+                    if m.header.get("missing") and not self._still_loaded(m.header.get("name"), m.header.get("shm")):
+                        log.info("worker %d: volume %s was dropped before it could map it", w.wid, m.header.get("name"))
+                    elif m.header.get("missing") or m.header.get("error"):
                         log.error("worker %d could not map volume %s (%s): replacing it", w.wid, m.header.get("name"),
-                                  m.header["error"])
+                                  m.header.get("error", "block missing"))
                         kill(w.pid)  # its replacement inherits the block at fork
                     self.scheduler.pump()
                 else:
@@ -193,6 +195,12 @@ class Supervisor:
         except (ProtocolError, ConnectionError, OSError) as e:
             log.warning("worker %d channel error: %s", w.wid, e)
         await self._worker_exited(w)
+
+    def _still_loaded(self, name, shm_name) -> bool:
+        """Whether ``name`` is still registered with block ``shm_name`` (then a worker that
+        cannot map it is broken; otherwise the volume was dropped meanwhile: benign)."""
+        sv = self.store.volumes.get(name) if isinstance(name, str) else None
+        return sv is not None and (shm_name is None or sv.shm.name == shm_name)
 
     async def _worker_exited(self, w: Worker) -> None:
         was_ready = w.state != "starting"

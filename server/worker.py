@@ -264,7 +264,12 @@ def add_volume(shared: dict, volumes: dict, desc: dict, warmed: set | None, bric
             return {"name": name, "already": True}
         if old is not None:
             drop_volume(shared, volumes, name)
-        sv = SharedVolume.attach(desc)
+        try:
+            sv = SharedVolume.attach(desc)
+        except FileNotFoundError:
+            # the volume was deleted (its block unlinked) before this message reached us:
+            # nothing to map, and nothing wrong with this worker (the DROP_VOLUME follows)
+            return {"name": name, "shm": desc.get("shm"), "missing": True}
         shared[name] = sv
         volumes[name] = sv.volume()
         warm = 0.0

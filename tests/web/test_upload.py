@@ -342,6 +342,34 @@ def test_delete_fails_the_queued_requests_for_that_volume(up_stack):
     assert out[0].status_code == out[1].status_code == 200
 
 
+def test_deleting_a_fresh_upload_before_busy_workers_map_it_kills_no_worker(up_stack):
+    """Issue 10, defect 5: both workers are rendering, so the ADD_VOLUME of an upload waits
+    on their channels; the DELETE unlinks the block before they read it.  A worker that
+    then finds the block gone treats it as the deleted volume it is: none is replaced, the
+    renders of the other volume in flight are answered, and serving goes on."""
+    rs, web = up_stack
+    st = rs.wait_ready()
+    pids, crashed = {w["pid"] for w in st["workers"]}, st["stats"].get("crashed", 0)
+    for i in range(3):
+        out: dict = {}
+        slow = [threading.Thread(target=lambda k=k: out.__setitem__(k, get_render(web, volume="mri_head", **SLOW, ry=k)))
+                for k in range(2)]
+        for t in slow:
+            t.start()
+        _wait(lambda: sum(w["state"] == "busy" for w in rs.status()["workers"]) == 2, what="both workers busy")
+        assert post(web, f"fleeting{i}", [("f.npy", npy(sphere(16)[0]))]).status_code == 201
+        assert {w["pending_control"] for w in rs.status()["workers"]} == {1}  # the ADD has not reached them
+        assert delete(web, f"fleeting{i}").status_code == 204
+        for t in slow:
+            t.join()
+        assert out[0].status_code == out[1].status_code == 200
+        _wait(lambda: all(w["pending_control"] == 0 for w in rs.status()["workers"]), what="ADD and DROP answered")
+    st = rs.status()
+    assert {w["pid"] for w in st["workers"]} == pids and st["stats"].get("crashed", 0) == crashed
+    assert "could not map volume" not in rs.log_path.read_text()
+    assert get_render(web, volume="ball32", size=32).status_code == 200
+
+
 # ---- workers forked later, restarts ------------------------------------------------------
 
 
