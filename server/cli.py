@@ -15,7 +15,9 @@ SETTINGS_FLAGS = ("volumes", "workers", "socket", "render_tcp", "queue_length", 
 def add_server_options(ap: argparse.ArgumentParser) -> None:
     """Options shared by `permweb render-server` and `permweb serve` (defaults: PERMWEB_ settings)."""
     ap.add_argument("--volume", action="append", dest="volumes", metavar="NAME_OR_PATH",
-                    help="volume to load (repeatable; default: PERMWEB_VOLUMES or mri_head)")
+                    help="volume to load besides PERMWEB_VOLUMES (default mri_head); repeatable")
+    ap.add_argument("--no-default-volumes", action="store_true",
+                    help="load only the --volume ones, not PERMWEB_VOLUMES / the built-in head")
     ap.add_argument("--workers", type=int, default=None, help="render workers (default: CPU count)")
     ap.add_argument("--socket", default=None, help="Unix socket path of the render server")
     ap.add_argument("--render-tcp", default=None, metavar="127.0.0.1:PORT", help="also/instead listen on TCP loopback")
@@ -34,6 +36,10 @@ def settings_from_args(ns: argparse.Namespace):
     from .config import Settings
 
     over = {k: getattr(ns, k) for k in SETTINGS_FLAGS if getattr(ns, k, None) is not None}
+    if over.get("volumes") and not getattr(ns, "no_default_volumes", False):
+        # --volume adds to the configured volumes (the built-in head stays unless asked otherwise)
+        base = Settings().volumes
+        over["volumes"] = base + [v for v in over["volumes"] if v not in base]
     if getattr(ns, "no_warmup", False):
         over["warmup"] = False
     return Settings(**over)

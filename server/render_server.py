@@ -54,6 +54,7 @@ class RenderServer:
         self._servers: list[asyncio.base_events.Server] = []
         self._tasks: set[asyncio.Task] = set()
         self._closing = False
+        self._answering = 0  # replies being written (a stop lets them go out)
         self._stopped: asyncio.Event | None = None
         self.addresses: list[Address] = []
         self.calibrations = Calibrations(settings.calibration_frames, settings.calibration_angles)
@@ -69,12 +70,13 @@ class RenderServer:
 
     async def start(self) -> None:
         self._stopped = asyncio.Event()
+        if self.settings.socket:  # before any worker is forked: a second instance forks none
+            _prepare_socket_path(self.settings.socket)
         if not self.store.volumes:
             self.load_volumes()
         await self.supervisor.start()
         if self.settings.socket:
             path = self.settings.socket
-            _prepare_socket_path(path)
             srv = await asyncio.start_unix_server(self._client, path=path, limit=1 << 20)
             os.chmod(path, 0o660)
             self._servers.append(srv)
@@ -149,7 +151,11 @@ class RenderServer:
         if not req.future.done():
             self.scheduler.withdraw(req)
             return  # in flight: the worker finishes, the scheduler counts it as abandoned
-        await _send(writer, self.scheduler.reply(req))
+        self._answering += 1
+        try:
+            await _send(writer, self.scheduler.reply(req))
+        finally:
+            self._answering -= 1
 
     # ---- status -----------------------------------------------------------------------
 
@@ -188,11 +194,12 @@ class RenderServer:
             self._stopped.set()
 
     async def serve_forever(self) -> None:
-        await self.start()
+        self._stopped = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self.request_stop)
         try:
+            await self.start()
             await self._stopped.wait()
         finally:
             await self.stop()
@@ -205,6 +212,7 @@ class RenderServer:
         for srv in self._servers:
             srv.close()
         self.scheduler.close()
+        await self._drain(SHUTDOWN_GRACE_S)
         await self.supervisor.stop()
         for t in list(self._tasks):
             t.cancel()
@@ -215,6 +223,17 @@ class RenderServer:
                 except FileNotFoundError:
                     pass
         self.store.close()
+
+
+    async def _drain(self, grace: float) -> None:
+        """Let the frames being rendered finish and their answers go out (up to ``grace`` s)."""
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline and (self.supervisor.busy() or self._answering):
+            await asyncio.sleep(0.02)
+
+
+#: Seconds a stopping render server lets the frames in flight finish (then the workers go).
+SHUTDOWN_GRACE_S = 10.0
 
 
 async def _send(writer: asyncio.StreamWriter, m: Message) -> None:

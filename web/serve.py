@@ -3,7 +3,8 @@
 
 ``serve`` starts the render server as a child process (a fresh interpreter, spawned by
 multiprocessing and handed the same Settings object), waits until its socket answers, then runs uvicorn in this process; when uvicorn
-stops (Ctrl-C, SIGTERM) the render server is stopped too.  Two processes rather than one
+stops (Ctrl-C, SIGTERM) the render server is stopped too (it lets the frames in flight
+finish, stops its workers and unlinks its shared memory); exit code 0.  Two processes rather than one
 because the render server forks workers and must not carry uvicorn's event loop, sockets
 and threads into them.  The web tier does not wait for the workers' JIT warm-up: renders
 queue until a worker is ready, and /health/render tells when that is.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import sys
 import time
 
@@ -47,13 +49,14 @@ def probe(address: Address, timeout: float = 2.0) -> dict | None:
 
 def wait_listening(address: Address, proc=None, timeout: float = 120.0) -> dict:
     """The first STATUS of the render server at ``address``; RuntimeError if ``proc`` (a
-    multiprocessing.Process) exits first or nothing answers within ``timeout`` s."""
+    multiprocessing.Process) exits first or nothing answers within ``timeout`` s.  With
+    ``proc``, only an answer from that process counts (not another instance's)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc is not None and proc.exitcode is not None:
             raise RuntimeError(f"render server exited with code {proc.exitcode} during start-up")
         st = probe(address)
-        if st is not None:
+        if st is not None and (proc is None or st.get("pid") == proc.pid):
             return st
         time.sleep(0.1)
     raise RuntimeError(f"render server did not answer on {address} within {timeout:g} s")
@@ -68,17 +71,38 @@ def run_web(s: Settings, log_level: str = "info") -> None:
         log.warning("web tier binds %s, not loopback: it is reachable from other machines", s.host)
     config = uvicorn.Config(create_app(s), host=s.host, port=s.port, log_level=log_level.lower(),
                             timeout_graceful_shutdown=5)
+    previous = signal.signal(signal.SIGTERM, _terminated)  # uvicorn re-raises the signal after its shutdown
     try:
         uvicorn.Server(config).run()
-    except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
+    except (KeyboardInterrupt, Terminated):  # Ctrl-C / SIGTERM, after uvicorn's graceful shutdown
         pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(Exception):
+    """SIGTERM arrived (systemd, docker stop, kill): unwind so the render server is stopped too."""
+
+
+def _terminated(signum, frame):
+    raise Terminated()
 
 
 def serve(s: Settings, log_level: str = "info") -> int:
-    proc = start_render_server(s, log_level)
+    """Render server + web tier; SIGTERM or SIGINT stops both (exit 0).  Exit 2 when another
+    render server already answers on this instance's address, or start-up fails."""
+    address = Address.parse(s.render_address)
+    other = probe(address)
+    if other is not None:
+        print(f"permweb serve: another render server (pid {other.get('pid')}) is already listening on {address}; "
+              f"stop it, or give this instance its own --socket (PERMWEB_SOCKET)", file=sys.stderr)
+        return 2
+    previous = signal.signal(signal.SIGTERM, _terminated)  # from here on the render server must be stopped
+    proc = None
     try:
+        proc = start_render_server(s, log_level)
         try:
-            wait_listening(Address.parse(s.render_address), proc)
+            wait_listening(address, proc)
         except RuntimeError as e:
             print(f"permweb serve: {e}", file=sys.stderr)
             return 2
@@ -86,11 +110,17 @@ def serve(s: Settings, log_level: str = "info") -> int:
               f"web tier on http://{s.host}:{s.port}/", file=sys.stderr, flush=True)
         run_web(s, log_level)
         return 0
+    except (KeyboardInterrupt, Terminated):
+        return 0
     finally:
-        stop_process(proc)
+        try:
+            if proc is not None:
+                stop_process(proc)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
 
-def stop_process(proc, timeout: float = 10.0) -> None:
+def stop_process(proc, timeout: float = 20.0) -> None:
     """SIGTERM, ``timeout`` s grace, then SIGKILL (``proc``: a multiprocessing.Process)."""
     if proc.is_alive():
         proc.terminate()
