@@ -9,6 +9,8 @@
   web/errors.py        422 / 404 / 503 / 504 / 500 as JSON with messages, never tracebacks;
                        the render server's ErrorCode -> HTTP status table
   web/client.py        the asyncio render-server client (Unix socket or TCP loopback)
+  web/admission.py     the fast 503 + Retry-After once this tier's renders fill the render server
+  web/observability.py X-Request-Id, the access log (permweb.access), GET /metrics
 
 The lifespan creates the client; it holds no connection (one per request), so the web
 tier starts and answers /health even while the render server is down (503 elsewhere).
@@ -26,8 +28,9 @@ from fastapi.staticfiles import StaticFiles
 
 from server.config import Settings, get_settings
 from server.storage import Storage
-from web import errors, pages
+from web import errors, observability, pages
 from web.api.main import api_router
+from web.admission import Admission, Admit
 from web.api.routes import health
 from web.client import RenderClient, RenderServerUnavailable
 
@@ -44,6 +47,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.storage.clean_staging()  # uploads cut off by a crash of an earlier web tier
         try:  # not fatal: the render server may start later (docker-compose, permweb serve)
             st = await client.status()
+            app.state.admission.update(st)
             log.info("render server %s: %d of %d workers ready", client.address, st.get("ready", 0), st.get("configured_workers", 0))
         except RenderServerUnavailable as e:
             log.warning("%s; renders answer 503 until it is up", e)
@@ -61,8 +65,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.client = RenderClient(settings.render_address, timeout=settings.client_timeout)
     app.state.storage = Storage(settings.data_root, max_bytes=settings.max_upload_bytes)
     errors.install(app)
+    app.state.admission = Admission(app.state.client, settings.retry_after)
+    app.add_middleware(Admit)
+    observability.install(app)  # outermost: the fast 503s are counted and logged too
     app.include_router(api_router, prefix=API_PREFIX)
     app.include_router(health.router)
+    app.include_router(observability.router)
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=str(resources.files("web") / "static")), name="static")
     return app

@@ -69,8 +69,15 @@ def run_web(s: Settings, log_level: str = "info") -> None:
 
     if s.host not in ("127.0.0.1", "::1", "localhost"):
         log.warning("web tier binds %s, not loopback: it is reachable from other machines", s.host)
+    access = logging.getLogger("permweb.access")  # one JSON line per request (web/observability.py), whatever the level
+    if not access.handlers:
+        h = logging.StreamHandler(sys.stderr)
+        h.setFormatter(logging.Formatter("%(message)s"))
+        access.addHandler(h)
+        access.setLevel(logging.INFO)
+        access.propagate = False
     config = uvicorn.Config(create_app(s), host=s.host, port=s.port, log_level=log_level.lower(),
-                            timeout_graceful_shutdown=5)
+                            timeout_graceful_shutdown=5, access_log=False)
     previous = signal.signal(signal.SIGTERM, _terminated)  # uvicorn re-raises the signal after its shutdown
     try:
         uvicorn.Server(config).run()

@@ -34,6 +34,7 @@ from server.scene import header_value
 from web.api.deps import ClientDep, SettingsDep
 from web.errors import field_error, unprocessable
 from web.models import RenderBody, RenderRequest
+from web.observability import note_render
 
 router = APIRouter(tags=["render"])
 
@@ -62,6 +63,7 @@ async def render_response(request: Request, q: RenderRequest | RenderBody, clien
     header = {"volume": q.volume, "params": q.render_params(), "format": q.format, "size": q.size}
     if q.quality_header():
         header["quality"] = q.quality_header()
+    note_render(request, q.volume, header)
     call = asyncio.ensure_future(client.render(header))
     gone = asyncio.ensure_future(_until_disconnected(request))
     try:
@@ -76,6 +78,7 @@ async def render_response(request: Request, q: RenderRequest | RenderBody, clien
         return Response(status_code=499)  # nobody is listening any more
     m = call.result()  # raises RenderServerBusy / RenderFailed / RenderServerUnavailable -> errors.py
     h = m.header
+    note_render(request, q.volume, header, h)
     rows, cols = h.get("native_shape", [0, 0])
     headers = {
         "X-Render-Ms": f"{h.get('render_ms', 0):.3f}",
