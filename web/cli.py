@@ -5,6 +5,7 @@
   permweb render-server   the persistent render server alone (also ``python -m server``)
   permweb web             the web tier alone, talking to a running render server
   permweb status          ask the render server (exit 0 when a worker is ready)
+  permweb loadtest        concurrent render requests against a running web tier (web/loadtest.py)
 
 Render options are generated from :class:`renderer.pipeline.RenderParams` and its
 registries, so the CLI, the REST API and the HTML form share parameter names.  Server
@@ -102,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--data-root", default=None, help="where uploads are stored (default: PERMWEB_DATA_ROOT or ~/.cache/permweb/volumes)")
     w.add_argument("--log-level", default="INFO")
     w.set_defaults(func=cmd_web)
+
+    from web.loadtest import add_parser as add_loadtest
+
+    add_loadtest(sub)
 
     st = sub.add_parser("status", help="render server status; exit 0 ready, 1 warming up, 2 unreachable")
     st.add_argument("--socket", default=None, help="render server Unix socket path")
