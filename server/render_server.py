@@ -64,6 +64,11 @@ class RenderServer:
         self.ingest = Ingest(settings, self.store, self.stats, self.supervisor, self.scheduler)
 
     def load_volumes(self) -> None:
+        from .shm import reclaim_orphans
+
+        gone = reclaim_orphans()
+        if gone:
+            log.warning("reclaimed %d shared-memory blocks of dead render servers: %s", len(gone), ", ".join(gone))
         self.ingest.load_volumes()
 
     # ---- start-up ---------------------------------------------------------------------

@@ -7,7 +7,9 @@ and a fresh :class:`renderer.volume.Volume` of their own (own derived-array cach
 The parent keeps no other copy: after the copy into the block, the loaded array is dropped.
 The block names carry the server's pid (``permweb-<pid>-<i>``) so that leftovers are easy
 to attribute; the parent unlinks them on shutdown, and the multiprocessing resource
-tracker unlinks them if the parent is killed.
+tracker unlinks them if the parent is killed; if the tracker is killed too (SIGKILL to the
+whole process group, an OOM kill), the next render server to start reclaims the blocks
+whose owner pid is dead (:func:`reclaim_orphans`) and leaves a live instance's alone.
 
 A process that did not inherit a block - a worker forked *before* the volume was added
 (a volume uploaded at run time), or a spawned process - attaches by name:
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import re
 from dataclasses import dataclass
 from multiprocessing import shared_memory
 
@@ -143,6 +146,36 @@ def share(volume: Volume, index: int = 0) -> SharedVolume:
     dst[...] = a
     del dst
     return SharedVolume(volume.name, shm, tuple(a.shape), a.dtype.str, tuple(volume.spacing), volume.modality, stats)
+
+
+_BLOCK_RE = re.compile(r"^permweb-(\d+)-\d+$")
+
+
+def reclaim_orphans(shm_dir: str = "/dev/shm") -> list[str]:
+    """Unlink the volume blocks of render servers that are gone (killed with SIGKILL, and
+    their resource tracker with them); the blocks of a live process are never touched.
+    The owner is the pid in the block's name; the names that were unlinked."""
+    gone = []
+    for f in sorted(os.listdir(shm_dir)):
+        m = _BLOCK_RE.match(f)
+        if not m or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
+            continue
+        try:
+            os.unlink(os.path.join(shm_dir, f))
+            gone.append(f)
+        except (FileNotFoundError, PermissionError):
+            pass  # reclaimed by someone else meanwhile, or another user's
+    return gone
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    return True
 
 
 class VolumeStore:
