@@ -107,7 +107,7 @@ class Ingest:
             res = await self._read_in_helper(name, path, kw)
             if isinstance(res, Message):
                 self.stats["uploads_rejected"] += 1
-                return res
+                return self._without_paths(res, name)
             if self.closing:
                 res.close()
                 return _shutting_down()
@@ -118,6 +118,15 @@ class Ingest:
             return Message(MsgType.VOLUME_ADDED, {"volume": res.describe(), "read_ms": round((time.perf_counter() - t0) * 1e3, 1)})
         finally:
             self.adding.discard(name)
+
+    def _without_paths(self, m: Message, name: str) -> Message:
+        """A reader's message names the client's file, never where the data root is."""
+        msg = m.header.get("message")
+        if isinstance(msg, str):
+            root = str(self.storage.root)
+            msg = msg.replace(f"{root}/{name}/", "").replace(f"{root}/", "").replace(root, "<data root>")
+            m = Message(m.type, {**m.header, "message": msg}, m.payload)
+        return m
 
     async def _read_in_helper(self, name: str, path, kw: dict):
         """Fork a helper that reads ``path`` and streams it back; the filled (unregistered)

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import logging
+import math
 
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
@@ -33,11 +34,16 @@ _LOC_ROOTS = ("query", "body", "path", "header")
 def field_error(field: str | None, msg: str, typ: str = "value_error", where: str = "query", value=None) -> dict:
     item = {"loc": [where] + ([field] if field else []), "msg": msg, "type": typ, "field": field}
     if value is not None:
-        item["input"] = value
+        item["input"] = _json_safe(value)
     allowed = allowed_values(field) if field else None
     if allowed is not None:
         item["allowed"] = allowed
     return item
+
+
+def _json_safe(v):
+    """NaN and infinities are not JSON: echoed back as text ("nan", "inf")."""
+    return str(v) if isinstance(v, float) and not math.isfinite(v) else v
 
 
 def unprocessable(errors: list[dict]) -> JSONResponse:
@@ -52,7 +58,7 @@ async def validation_handler(request: Request, exc: RequestValidationError) -> J
         field = next((str(x) for x in reversed(loc) if isinstance(x, str) and x not in _LOC_ROOTS), None)
         item = {"loc": loc, "msg": e.get("msg", "invalid"), "type": e.get("type", "value_error"), "field": field}
         if "input" in e and isinstance(e["input"], (str, int, float, bool)):
-            item["input"] = e["input"]
+            item["input"] = _json_safe(e["input"])
         if e.get("type") == "extra_forbidden":
             item["msg"] = f"unknown parameter {field!r}"
             item["allowed"] = list(RenderRequest.model_fields)

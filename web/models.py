@@ -25,6 +25,7 @@ renderer.transfer.custom - a 422 names the offending row).
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from typing import Literal
 
@@ -146,6 +147,12 @@ class _Base(BaseModel):
             errs.append((missing, f"window/level needs both window_center and window_width; {given[0]} was given alone"))
         elif given and "tf" in self.model_fields_set:
             errs.append(("tf", "give either tf or window_center/window_width, not both (the window is a transfer function)"))
+        elif given:
+            c, w = self.window_center, self.window_width
+            lo, hi = c - w / 2, c + w / 2
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                errs.append(("window_width", f"window_center ± window_width/2 must be two distinct finite numbers; "
+                                             f"got center {c:g}, width {w:g}"))
         if getattr(self, "quality", "manual") == "auto" and self.budget_ms is None:
             errs.append(("budget_ms", "quality=auto needs budget_ms, the frame-time budget in milliseconds (> 0)"))
         return errs
