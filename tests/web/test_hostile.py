@@ -9,13 +9,14 @@ import math
 from urllib.parse import quote
 
 import httpx
+import hypothesis
 import pytest
 from hypothesis import HealthCheck, settings
 
 from server.testing import running_stack
 from tests.conftest import importable, require
 
-#: Cases per operation; the schema has more than 10 operations, so > 1000 cases in all.
+#: Cases per operation and generation mode (valid / invalid input): > 1000 cases in all.
 CASES_PER_OPERATION = 100
 ENV = {"PERMWEB_MAX_UPLOAD_BYTES": "200000", "PERMWEB_MAX_VOXELS": "40000", "PERMWEB_CALIBRATION_FRAMES": "1",
        "PERMWEB_CALIBRATION_ANGLES": "1", "PERMWEB_MAX_SIZE": "256"}
@@ -33,29 +34,49 @@ def _clean(r: httpx.Response | object, internal: tuple[str, ...]) -> None:
     assert "Traceback" not in text and not any(p in text for p in internal), text[:500]
 
 
-if importable("schemathesis"):
+def test_schemathesis_every_route_no_5xx_and_as_documented(hostile_stack):
+    """Every operation of /openapi.json, CASES_PER_OPERATION generated cases each (hypothesis
+    derandomized: a fixed seed), through schemathesis' own checks.  Driven with hypothesis
+    directly (schemathesis' pytest plugin does not load under this pytest)."""
+    require(importable("schemathesis"), "schemathesis", ".venv/bin/pip install -e '.[test]'")
     import schemathesis
+    from hypothesis import given
     from schemathesis.specs.openapi import checks as oc
 
-    @pytest.fixture(scope="module")
-    def api_schema(hostile_stack):
-        rs, web = hostile_stack
-        return schemathesis.openapi.from_url(web.url + "/openapi.json")
-
-    schema = schemathesis.pytest.from_fixture("api_schema")
-    CHECKS = [schemathesis.checks.not_a_server_error, oc.status_code_conformance, oc.content_type_conformance,
+    rs, web = hostile_stack
+    schema = schemathesis.openapi.from_url(web.url + "/openapi.json")
+    checks = [schemathesis.checks.not_a_server_error, oc.status_code_conformance, oc.content_type_conformance,
               oc.response_schema_conformance]
+    internal = (str(rs.data_root), "/work/", "site-packages")
+    counts, failures = {}, []
+    runs = [(result.ok(), mode) for result in schema.get_all_operations()
+            for mode in (schemathesis.GenerationMode.POSITIVE, schemathesis.GenerationMode.NEGATIVE)]
+    for op, mode in runs:
+        label = f"{op.method.upper()} {op.path} {mode.value}"
+        try:
+            strategy = op.as_strategy(generation_mode=mode)
+        except Exception:  # noqa: BLE001 - nothing to negate (an operation without parameters)
+            continue
+        counts[label] = 0
+        case_label = [label]
 
-    @schema.parametrize()
-    @settings(max_examples=CASES_PER_OPERATION, derandomize=True, deadline=None, database=None,
-              suppress_health_check=list(HealthCheck))
-    def test_schemathesis_every_route_no_5xx_and_as_documented(case, hostile_stack):
-        rs, web = hostile_stack
-        r = case.call_and_validate(checks=CHECKS, timeout=120)
-        _clean(r, (str(rs.data_root), "/work/", "site-packages"))
-else:
-    def test_schemathesis_every_route_no_5xx_and_as_documented():
-        require(False, "schemathesis", ".venv/bin/pip install -e '.[test]'")
+        @settings(max_examples=CASES_PER_OPERATION, derandomize=True, deadline=None, database=None,
+                  suppress_health_check=list(HealthCheck))
+        @given(case=strategy)
+        def run(case):
+            counts[case_label[0]] += 1
+            r = case.call_and_validate(checks=checks, timeout=120)
+            _clean(r, internal)
+
+        try:
+            run()
+        except hypothesis.errors.Unsatisfiable:  # no invalid input exists (no parameters, or a free string)
+            del counts[label]
+        except (Exception, BaseExceptionGroup) as e:  # noqa: BLE001 - collect every operation's failure, then report them all
+            failures.append(f"{label}: {type(e).__name__}: {str(e)[:1500]}")
+    print(f"schemathesis: {sum(counts.values())} cases over {len(counts)} operations: {counts}")
+    assert not failures, "\n\n".join(failures)
+    assert len({k.rsplit(" ", 1)[0] for k in counts}) >= 10 and sum(counts.values()) >= 1000
 
 
 NAMES = ["../etc", "../../../../etc/passwd", "/etc/passwd", "a\x00b", "%2e%2e%2fetc", "..%2F..%2Fetc", "．．／etc",

@@ -103,6 +103,6 @@ async def render_get(request: Request, q: Annotated[RenderRequest, Query()], cli
     return await render_response(request, q, client, settings, "query")
 
 
-@router.post("/render", responses=IMAGE_RESPONSES, response_class=Response, summary="Render (JSON body)")
+@router.post("/render", responses={**IMAGE_RESPONSES, 400: {"description": "the body is not valid JSON"}}, response_class=Response, summary="Render (JSON body)")
 async def render_post(request: Request, q: RenderBody, client: ClientDep, settings: SettingsDep):
     return await render_response(request, q, client, settings, "body")
