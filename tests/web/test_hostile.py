@@ -160,4 +160,5 @@ def test_bombs_and_truncated_files_get_a_4xx_and_the_volumes_stay(hostile_stack)
     r = httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 4096}, timeout=60)
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "size"
     assert [v["name"] for v in httpx.get(web.url + "/api/v1/volumes", timeout=30).json()["volumes"]] == before
-    assert httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 32}, timeout=60).status_code == 200
+    # (int16 was a new dtype for these workers: each warmed its kernels up for it, minutes with a stale numba cache)
+    assert httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 32}, timeout=900).status_code == 200
