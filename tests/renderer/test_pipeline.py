@@ -26,9 +26,10 @@ def test_mip_runs_no_gradient_no_classification(vol):
                              "octree": "ran", "warp_composite": "ran", "finish": "ran"}
     assert "leaps" in res.stage("octree").why  # the scalar min-max leaves, no classification
     assert "mip" in res.stage("classify").why
-    # nothing derived was stored but the TF-independent scalar min-max of the leaves (small)
-    assert [k[0] for k in vol.cache._d] == ["leafstats"]
-    assert vol.cache.nbytes <= 2 * 8 * (vol.data.size / 8**3 + 64)
+    # nothing derived was stored but the TF-independent scalar min-max of the leaves and the
+    # MIP leaves built on it: about 100 bytes per leaf of 8^3 voxels, nothing per voxel
+    assert sorted(k[0] for k in vol.cache._d) == ["leafstats", "minmax-tree"]
+    assert vol.cache.nbytes <= 128 * (vol.data.size / 8**3) + 4096
 
 
 def test_composite_without_shading_computes_no_gradient(vol):
