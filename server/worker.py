@@ -224,7 +224,9 @@ def warm_up(volumes: dict, bricks: bool = False) -> float:
                 if bricks:
                     from renderer.bricks import plan, render_part
 
-                    render_part(vol, plan(vol, rp, 2, estimate_cost=False)[1])
+                    # a corner brick of a 2x2x2 grid: its region is cut along x, so the data
+                    # view is non-contiguous ('A' layout), as most bricks of a real volume are
+                    render_part(vol, plan(vol, rp, 8, estimate_cost=False)[0])
         encode(res.image, "png", 16, res.grey)
         encode(res.image, "gif", 16, res.grey)
     return (time.perf_counter() - t0) * 1e3
