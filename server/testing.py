@@ -20,9 +20,10 @@ from .protocol import Address, Message, MsgType, ProtocolError, request
 READY_TIMEOUT = float(os.environ.get("PERMWEB_TEST_READY_TIMEOUT", "900"))
 
 
-#: A head render that takes seconds in one worker (3x finer sampling, shading): what the
-#: tests use to keep workers busy.
-SLOW = {"rx": 30.0, "sampling": 3.0, "shading": True, "tf": "mri_head"}
+#: A head render that takes seconds in one worker, whatever the kernel skips: 4x finer
+#: sampling, no early termination, no leaps, exact normals (the head: about 90 M samples).
+#: What the tests use to keep workers busy.
+SLOW = {"rx": 30.0, "sampling": 4.0, "shading": True, "tf": "mri_head", "ert": 1.0, "octree": "off", "normals": "exact"}
 
 
 def wait_until(pred, timeout: float = 60.0, what: str = "condition", interval: float = 0.02):
