@@ -321,16 +321,23 @@ def test_delete_removes_name_block_files_and_mappings(up_stack):
     assert get_render(web, volume="mri_head", size=32).status_code == 200
 
 
+def _occupy_both_workers(rs, web, out: dict) -> list:
+    """Start two SLOW head renders (results into out[0], out[1]) and wait until both
+    workers are busy with them; returns the threads to join."""
+    slow = [threading.Thread(target=lambda k=k: out.__setitem__(k, get_render(web, volume="mri_head", **SLOW, ry=k)))
+            for k in range(2)]
+    for t in slow:
+        t.start()
+    _wait(lambda: sum(w["state"] == "busy" for w in rs.status()["workers"]) == 2, what="both workers busy")
+    return slow
+
+
 def test_delete_fails_the_queued_requests_for_that_volume(up_stack):
     rs, web = up_stack
     assert post(web, "queued", [("q.npy", npy(sphere(16)[0]))]).status_code == 201
     rs.wait_ready()
     out: dict = {}
-    slow = [threading.Thread(target=lambda i=i: out.__setitem__(i, get_render(web, volume="mri_head", **SLOW, ry=i)))
-            for i in range(2)]
-    for t in slow:
-        t.start()
-    _wait(lambda: sum(w["state"] == "busy" for w in rs.status()["workers"]) == 2, what="both workers busy")
+    slow = _occupy_both_workers(rs, web, out)
     waiting = threading.Thread(target=lambda: out.__setitem__("q", get_render(web, volume="queued")))
     waiting.start()
     _wait(lambda: rs.status()["queue"]["waiting"] == 1, what="the request to queue")
@@ -352,11 +359,7 @@ def test_deleting_a_fresh_upload_before_busy_workers_map_it_kills_no_worker(up_s
     pids, crashed = {w["pid"] for w in st["workers"]}, st["stats"].get("crashed", 0)
     for i in range(3):
         out: dict = {}
-        slow = [threading.Thread(target=lambda k=k: out.__setitem__(k, get_render(web, volume="mri_head", **SLOW, ry=k)))
-                for k in range(2)]
-        for t in slow:
-            t.start()
-        _wait(lambda: sum(w["state"] == "busy" for w in rs.status()["workers"]) == 2, what="both workers busy")
+        slow = _occupy_both_workers(rs, web, out)
         assert post(web, f"fleeting{i}", [("f.npy", npy(sphere(16)[0]))]).status_code == 201
         assert {w["pending_control"] for w in rs.status()["workers"]} == {1}  # the ADD has not reached them
         assert delete(web, f"fleeting{i}").status_code == 204
