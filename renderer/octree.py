@@ -47,7 +47,9 @@ class Octree:
     ``hconst`` float32 [nbz, nby, nbx, 4]: a homogeneous leaf's sample (the data's channels,
     or the 4 classified ones when integer scalars are classified per corner);
     ``leaf_min``/``leaf_max`` float64 [nbz, nby, nbx]: the scalar range (MIP / MinIP leaps);
-    ``leaf_alpha_max``: the largest opacity a sample in the leaf can have.
+    ``leaf_alpha_max``: the largest opacity a sample in the leaf can have;
+    ``leaf_node`` int8 [nbz, nby, nbx]: the node a composite ray's run starting in the leaf
+    covers (see :func:`_leaf_nodes`), so the warp looks it up instead of climbing the pyramid.
     """
 
     flag: np.ndarray
@@ -60,10 +62,9 @@ class Octree:
     build_ms: float = 0.0
     pyr_off: np.ndarray = None  # type: ignore[assignment]  # filled by __post_init__
     pyr_dims: np.ndarray = None  # type: ignore[assignment]
-    pyr_empty: np.ndarray = None  # type: ignore[assignment]
-    pyr_busy: np.ndarray = None  # type: ignore[assignment]
     pyr_min: np.ndarray = None  # type: ignore[assignment]
     pyr_max: np.ndarray = None  # type: ignore[assignment]
+    leaf_node: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         """The node pyramid over the leaves (level l: nodes of 2**l leaves per axis), flat."""
@@ -76,10 +77,9 @@ class Octree:
         self.pyr_dims = np.array([lv[0].shape for lv in levels], dtype=np.int64)
         sizes = [lv[0].size for lv in levels]
         self.pyr_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        self.pyr_empty = np.concatenate([lv[0].ravel() for lv in levels]).astype(np.uint8)
-        self.pyr_busy = np.concatenate([lv[1].ravel() for lv in levels]).astype(np.uint8)
         self.pyr_min = np.concatenate([lv[2].ravel() for lv in levels]).astype(np.float64)
         self.pyr_max = np.concatenate([lv[3].ravel() for lv in levels]).astype(np.float64)
+        self.leaf_node = _leaf_nodes([lv[0] for lv in levels], [lv[1] for lv in levels])
 
     @property
     def leaf_shift(self) -> int:
@@ -100,6 +100,24 @@ class Octree:
         sizes = [np.minimum(LEAF, n - np.arange(k) * LEAF) for n, k in zip(shape_zyx, nb)]
         vox = sizes[0][:, None, None] * sizes[1][None, :, None] * sizes[2][None, None, :]
         return int((vox * self.busy).sum())
+
+
+def _leaf_nodes(empty: list[np.ndarray], busy: list[np.ndarray]) -> np.ndarray:
+    """int8 [nbz, nby, nbx] per leaf, from the pyramid's per-level ``empty`` / ``busy`` flags
+    (level l: nodes of 2**l leaves per axis): ``-1 - l`` for an empty leaf whose largest
+    all-empty node is at level l (a composite ray leaps over that node), else the level of the
+    largest node around it all of whose leaves are sampled (0 for a leaf that is not, i.e. a
+    homogeneous one): a composite ray samples to that node's exit.  Both properties are
+    nested (a node is all-empty only if its children are), so counting levels is enough.
+    """
+    idx = np.ix_(*(np.arange(n) for n in empty[0].shape))
+    n_empty = np.zeros(empty[0].shape, np.int16)
+    n_busy = np.zeros(empty[0].shape, np.int16)
+    for lev, (e, b) in enumerate(zip(empty, busy)):
+        up = tuple(i >> lev for i in idx)
+        n_empty += e[up]
+        n_busy += b[up]
+    return np.where(n_empty > 0, -n_empty, np.maximum(n_busy - 1, 0)).astype(np.int8)
 
 
 def _halve(a: np.ndarray, pad, fn) -> np.ndarray:

@@ -16,6 +16,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .shading import power
+
 Q = 255  # grid points per axis of the unfolded octahedron
 FLAT = 65535  # code of a vanishing gradient
 CODES = 65536  # size of the per-frame table (codes Q*Q .. FLAT-1 are unused)
@@ -65,21 +67,6 @@ def encode(grad, lg_min, out, mag):
                 gx, gy, gz = np.float64(grad[z, y, x, 0]), np.float64(grad[z, y, x, 1]), np.float64(grad[z, y, x, 2])
                 out[z, y, x] = encode_one(gx, gy, gz)
                 mag[z, y, x] = magnitude_code(gx, gy, gz, lg_min)
-
-
-@njit(inline="always")
-def power(x, p):
-    """x ** p; by squaring when p is a whole number (the usual shininess), else pow()."""
-    n = int(p)
-    if n != p or n > 1024:
-        return x**p
-    r = 1.0
-    while n > 0:
-        if n & 1:
-            r *= x
-        x *= x
-        n >>= 1
-    return r
 
 
 @njit(parallel=True, cache=True)

@@ -152,7 +152,7 @@ def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, normals, gmag, ntab, mtab, stab,
     shading, light, ka, kd, ks, shininess, ert,
-    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, pyr_empty, pyr_busy, pyr_min, pyr_max,
+    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, pyr_min, pyr_max,
     row0, col0, out, zfirst, counts, nthreads,
 ):
     """Render the rays of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
@@ -205,10 +205,10 @@ def warp_composite(
     pyr_off, pyr_dims : int64 [L], int64 [L, 3]
         Node pyramid over the leaves: level l (edge ``2**l`` leaves) has dims
         ``pyr_dims[l]`` (z, y, x) and starts at ``pyr_off[l]`` in the flat arrays below.
-    pyr_empty : uint8 [sum of level sizes]
-        1 where every leaf of the node is empty (composite modes).
-    pyr_busy : uint8 [sum of level sizes]
-        1 where every leaf of the node is sampled (``LEAF_SAMPLE``): a run goes on through it.
+    leaf_node : int8 [nbz, nby, nbx]
+        Composite modes, per leaf: ``-1 - l`` for an empty leaf (leap over its largest
+        all-empty node, at level l), else the level of the largest node around it whose
+        leaves are all sampled (``LEAF_SAMPLE``): a run goes on to that node's exit.
     pyr_min, pyr_max : float64 [sum of level sizes]
         Scalar range per node, for the MIP / MinIP leaps.
     row0, col0 : int
@@ -292,29 +292,26 @@ def warp_composite(
                     bxl = _leaf(px0 + dpx * rz_, nxd, leaf_shift, nbx)
                     byl = _leaf(py0 + dpy * rz_, nyd, leaf_shift, nby)
                     bzl = _leaf(pz0 + dpz * rz_, nzd, leaf_shift, nbz)
-                    lev = -1  # the largest node around the leaf that the ray can leap over
-                    while lev + 1 < nlev:
-                        l1 = lev + 1
-                        k = pyr_off[l1] + ((bzl >> l1) * pyr_dims[l1, 1] + (byl >> l1)) * pyr_dims[l1, 2] + (bxl >> l1)
-                        if composite:
-                            leap = pyr_empty[k] != 0
-                        elif mode == MODE_MIP:
-                            leap = pyr_max[k] <= acc0
-                        else:
-                            leap = pyr_min[k] >= acc0
-                        if not leap:
-                            break
-                        lev = l1
-                    node = lev if lev >= 0 else 0
-                    if lev < 0 and composite:
-                        # a leaf that must be sampled: run on to the exit of the largest node
-                        # all of whose leaves are sampled (no leaf to leap, none homogeneous)
-                        while node + 1 < nlev:
-                            l1 = node + 1
+                    if composite:
+                        # looked up per leaf: leap over its largest all-empty node, or run on
+                        # to the exit of the largest node whose leaves are all sampled
+                        node = np.int64(leaf_node[bzl, byl, bxl])
+                        lev = -1 - node
+                        if node < 0:
+                            node = lev
+                    else:
+                        lev = -1  # the largest node around the leaf that the ray can leap over
+                        while lev + 1 < nlev:
+                            l1 = lev + 1
                             k = pyr_off[l1] + ((bzl >> l1) * pyr_dims[l1, 1] + (byl >> l1)) * pyr_dims[l1, 2] + (bxl >> l1)
-                            if pyr_busy[k] == 0:
+                            if mode == MODE_MIP:
+                                leap = pyr_max[k] <= acc0
+                            else:
+                                leap = pyr_min[k] >= acc0
+                            if not leap:
                                 break
-                            node = l1
+                            lev = l1
+                        node = lev if lev >= 0 else 0
                     edge = bsize << node
                     t = _exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
                     t = min(t, _exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))

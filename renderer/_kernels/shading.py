@@ -40,6 +40,22 @@ def lut_lookup(lut, lut_lo, lut_scale, v, rgba):
 
 
 @njit(inline="always")
+def power(x, p):
+    """x ** p; by squaring when p is a whole number (the usual shininess), else pow():
+    a few multiplies instead of a pow() call per shaded sample."""
+    n = int(p)
+    if n != p or n > 1024:
+        return x**p
+    r = 1.0
+    while n > 0:
+        if n & 1:
+            r *= x
+        x *= x
+        n >>= 1
+    return r
+
+
+@njit(inline="always")
 def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
     """Blinn-Phong headlight, two-sided, for the gradient (gx, gy, gz) and the unit light
     (lx, ly, lz): returns (ambient + diffuse factor, specular term).  A vanishing gradient
@@ -53,7 +69,7 @@ def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
         ndl = -ndl
     spec = 0.0
     if ks > 0.0:
-        spec = ks * ndl**shininess
+        spec = ks * power(ndl, shininess)
     return ka + kd * ndl, spec
 
 

@@ -106,3 +106,16 @@ def test_pps_kernels_equal_numpy(rng):
     pps_ref.shade(a, grad, light, 0.3, 0.6, 0.3, 20.0, c)
     assert np.abs(b - c).max() <= TOL
     assert (b[..., :3] <= b[..., 3:4] + 1e-7).all()  # associated colours never exceed alpha
+
+
+@pytest.mark.nojit
+@pytest.mark.parametrize("p", [1.0, 2.0, 7.0, 20.0, 128.0, 256.0, 1.5, 20.25, 255.9])
+def test_power_equals_pow(p):
+    """The specular power by squaring (whole exponents) or pow() (else) against numpy's pow:
+    relative error <= 1e-12 (a few float64 roundings per squaring step, far below 1e-6)."""
+    from renderer._kernels.shading import power
+
+    x = np.concatenate([np.linspace(0.0, 1.0, 257), [1e-3, 0.999999, 0.5**0.5]])
+    got = np.array([power(float(v), p) for v in x])
+    want = x**p
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-300)
