@@ -104,6 +104,7 @@ def warp_composite(
     use_tree = tree is not None
     t = tree if use_tree else disabled()
     vtab = np.zeros((0, 4), np.float64) if vtab is None else vtab
+    grey = bool(vtab.shape[0]) and bool((vtab[:, 0] == vtab[:, 1]).all() and (vtab[:, 1] == vtab[:, 2]).all())
     codes = np.zeros((1, 1, 1), np.uint16) if quant is None else quant.codes
     mags = np.zeros((1, 1, 1), np.uint8) if quant is None else quant.mags
     stab = np.zeros((0, 2), np.float32) if stab is None else stab
@@ -124,7 +125,7 @@ def warp_composite(
         kern(
             data4, np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
             geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
-            int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase),
+            int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase), grey,
             codes, mags, ntab, mtab, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
             use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts, int(numba.get_num_threads()),

@@ -150,7 +150,7 @@ def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
 @njit(parallel=True, cache=True)
 def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
-    filt, mode, lut, lut_lo, lut_scale, vtab, vbase, normals, gmag, ntab, mtab, stab,
+    filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,
     shading, light, ka, kd, ks, shininess, ert,
     use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, pyr_min, pyr_max,
     row0, col0, out, zfirst, counts, nthreads,
@@ -182,6 +182,8 @@ def warp_composite(
     vtab, vbase : float64 [V, 4], int
         Per-value premultiplied classification for pre-classification of integer scalars
         (``data`` with C = 1); V = 0 otherwise.
+    grey : bool
+        ``vtab`` has r == g == b in every row: one colour channel is blended per corner.
     normals, gmag : uint16 [nz, ny, nx], uint8 [nz, ny, nx]
         Quantised gradient per voxel of ``data``: direction code and log-scale length code.
     ntab, mtab : float64 [N, 3], float64 [256]
@@ -348,7 +350,7 @@ def warp_composite(
                         rz_ = s - o_s[2]
                         b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
                                                 alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
-                                                table_mode, shade_corners)
+                                                table_mode, shade_corners, grey)
                     if mode == MODE_OVER_PRE:
                         if b3 <= 0.0:
                             continue

@@ -76,6 +76,17 @@ def _corner_rgb(vtab, stab, normals, shade, k, z, y, x):
 
 
 @njit(inline="always")
+def _corner_r(vtab, stab, normals, shade, k, z, y, x):
+    """The red channel of :func:`_corner_rgb` alone (grey tables: r == g == b)."""
+    if shade:
+        a = np.float64(vtab[k, 3])
+        n = normals[z, y, x]
+        r = np.float64(vtab[k, 0]) * np.float64(stab[n, 0]) + a * np.float64(stab[n, 1])
+        return r if r < a else a
+    return np.float64(vtab[k, 0])
+
+
+@njit(inline="always")
 def _gradient(ntab, mtab, normals, gmag, z, y, x):
     """The gradient rebuilt from voxel (z, y, x)'s direction and length codes."""
     n = normals[z, y, x]
@@ -94,7 +105,7 @@ def _tri_ch(data, c, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
 
 @njit(inline="always")
 def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
-           table_mode, shade_corners):
+           table_mode, shade_corners, grey):
     """Sample data[z, y, x, :] at data index (px, py, pz); returns 4 float64 channels.
 
     ``table_mode`` 0: ``ch`` (1 or 4) channels as stored; 1: the 4 premultiplied channels of
@@ -102,7 +113,9 @@ def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, 
     ``shade_corners``); 2: the scalar and the interpolated gradient of the corners'
     quantised gradients (direction ``ntab[normals]``, length ``mtab[gmag]``).
     ``alpha_first`` (premultiplied RGBA): alpha is sampled first and, where it is 0, the
-    colours are not read: non-negative weights make them exactly 0 too.
+    colours are not read: non-negative weights make them exactly 0 too.  ``grey`` (table
+    mode 1, a table with r == g == b in every row): only the red channel is blended and
+    returned three times, the same value bit for bit with a quarter of the work per corner.
     """
     nz, ny, nx = data.shape[0], data.shape[1], data.shape[2]
     if filt == FILTER_ZOH:
@@ -112,6 +125,9 @@ def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, 
         if table_mode == 1:
             k = int(data[iz, iy, ix, 0]) - vbase
             a = np.float64(vtab[k, 3])
+            if grey:
+                r = _corner_r(vtab, stab, normals, shade_corners, k, iz, iy, ix)
+                return r, r, r, a
             r, g, b = _corner_rgb(vtab, stab, normals, shade_corners, k, iz, iy, ix)
             return r, g, b, a
         v0 = np.float64(data[iz, iy, ix, 0])
@@ -142,6 +158,16 @@ def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, 
                  vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
         if a <= 0.0:
             return 0.0, 0.0, 0.0, a
+        if grey:
+            r = _tri(_corner_r(vtab, stab, normals, shade_corners, k000, z0, y0, x0),
+                     _corner_r(vtab, stab, normals, shade_corners, k001, z0, y0, x1),
+                     _corner_r(vtab, stab, normals, shade_corners, k010, z0, y1, x0),
+                     _corner_r(vtab, stab, normals, shade_corners, k011, z0, y1, x1),
+                     _corner_r(vtab, stab, normals, shade_corners, k100, z1, y0, x0),
+                     _corner_r(vtab, stab, normals, shade_corners, k101, z1, y0, x1),
+                     _corner_r(vtab, stab, normals, shade_corners, k110, z1, y1, x0),
+                     _corner_r(vtab, stab, normals, shade_corners, k111, z1, y1, x1), gx, fx, w00, w01, w10, w11)
+            return r, r, r, a
         r000, g000, b000 = _corner_rgb(vtab, stab, normals, shade_corners, k000, z0, y0, x0)
         r001, g001, b001 = _corner_rgb(vtab, stab, normals, shade_corners, k001, z0, y0, x1)
         r010, g010, b010 = _corner_rgb(vtab, stab, normals, shade_corners, k010, z0, y1, x0)

@@ -118,10 +118,13 @@ def test_quantised_image_error_is_far_below_zoh_vs_trilinear(head, classificatio
 
 @pytest.mark.parametrize("classification", ["pre", "post"])
 @pytest.mark.parametrize("filt", ["zoh", "trilinear"])
-def test_quantised_numba_equals_numpy_on_integer_data(classification, filt, rng):
+@pytest.mark.parametrize("tf,shading", [("mri_head", True), ("grey", True), ("grey", False)])
+def test_quantised_numba_equals_numpy_on_integer_data(classification, filt, tf, shading, rng):
+    """Integer scalars, classified (pre: per corner through the value table; a grey table
+    takes the one-channel path) against the twin that blends every channel."""
     data = rng.integers(0, 200, (9, 12, 11)).astype(np.uint8)
     data[3:7, 4:9, 2:8] = 230
-    p = RenderParams(30, -20, 75, tf="mri_head", shading=True, classification=classification, filter=filt)
+    p = RenderParams(30, -20, 75, tf=tf, shading=shading, classification=classification, filter=filt)
     a = render(Volume(data), p.with_(octree="off"))
     b = render(Volume(data), p, backend="numpy")
     c = render(Volume(data), p.with_(octree="on"))
