@@ -18,7 +18,7 @@ from . import composite, normals as normals_stage, octree as octree_stage, shade
 from ._kernels.raycast import MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE
 from .gradient import GRADIENTS
 from .transfer import PRESETS, TransferFunction, preset
-from .view import View
+from .view import FITS, View
 from .volume import Volume
 from .warp import FILTERS
 
@@ -37,6 +37,7 @@ PARAM_CHOICES = {
     "tf": PRESETS,
     "octree": octree_stage.OCTREE_MODES,
     "normals": normals_stage.NORMALS,
+    "fit": FITS,
 }
 #: Numeric parameters: (minimum, maximum, minimum is exclusive).  Angles are any finite number.
 PARAM_RANGES = {
@@ -47,6 +48,7 @@ PARAM_RANGES = {
     "ks": (0.0, 1.0, False),
     "shininess": (1.0, 256.0, False),
     "octree_threshold": (0.0, 255.0, False),
+    "zoom": (0.25, 16.0, False),
 }
 #: How an error message names a field whose bare name says too little.
 _MESSAGE_NAMES = {"ert": "ert (early ray termination opacity)"}
@@ -96,9 +98,11 @@ class RenderParams:
     octree: str = "auto"
     octree_threshold: float = 0.0
     normals: str = "quantized"
+    zoom: float = 1.0
+    fit: str = FITS[0]
 
     def __post_init__(self) -> None:
-        View(self.rx, self.ry, self.rz)  # validates the angles
+        View(self.rx, self.ry, self.rz, self.zoom, self.fit)  # validates the angles and the framing
         for name in PARAM_CHOICES:
             value = getattr(self, name)
             if name == "tf" and not isinstance(value, str):
@@ -111,7 +115,7 @@ class RenderParams:
 
     @property
     def view(self) -> View:
-        return View(self.rx, self.ry, self.rz)
+        return View(self.rx, self.ry, self.rz, self.zoom, self.fit)
 
     @property
     def lighting(self) -> shade_stage.Lighting:

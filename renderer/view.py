@@ -16,10 +16,17 @@ Conventions (part of the API; the README repeats them)
 * Screen: x to the right, y down (image row 0 at the top), rays run along +z, the viewer
   in front of z = 0, so front-to-back is increasing screen z.  Image pixel ``[row, col]``
   is screen ``(x=col, y=row)``.
-* The screen box is the same for every view of a volume up to one voxel of parity: a cube
-  around the volume's bounding sphere plus a margin that bounds the permutation's
-  displacement, so no voxel of the rotated volume is ever clipped and the picture does
-  not change scale while the user rotates.
+* Framing (``View.fit``, ``View.zoom``).  ``fit="extent"`` (the default): the screen box
+  is the volume's projected extent at this view (the exact rotation of its voxel-centre
+  box, per screen axis) plus this view's permutation margin, so at zoom 1 the volume
+  fills the picture edge to edge and no voxel is clipped.  ``fit="sphere"``: a cube around
+  the bounding sphere plus the worst-case margin ``PERM_MARGIN``, the same for every view
+  up to one voxel of parity (the picture does not change size while the user rotates;
+  the paper-reproduction figures and the golden images use it).  ``zoom`` > 1 keeps the
+  central 1/zoom of that box in screen x and y (the rest is never rendered: rays outside
+  the box are not cast); zoom < 1 adds black border.  Screen z (the rays' depth) is never
+  zoomed.  Framings differ only by an integer translation of the screen (``o_s``), so the
+  same pixel of two framings holds bit-identical values.
 
 The permutation (seed paper section 3.2, Fig. 12/13; design notes)
 ------------------------------------------------------------------
@@ -150,17 +157,30 @@ def _exact_cos_sin(t: float) -> tuple[float, float]:
     return math.cos(rad), math.sin(rad)
 
 
+#: Framings of the screen box (module conventions); the first is the default.
+FITS = ("extent", "sphere")
+
+
 @dataclass(frozen=True)
 class View:
-    """A viewing direction: rotation angles in degrees (see module conventions)."""
+    """A viewing direction (rotation angles in degrees) and its framing: ``zoom`` (screen
+    magnification, 1 = the framing's box) and ``fit`` (one of :data:`FITS`); see the module
+    conventions."""
 
     rx: float = 0.0
     ry: float = 0.0
     rz: float = 0.0
+    zoom: float = 1.0
+    fit: str = FITS[0]
 
     def __post_init__(self) -> None:
+        from .params import check_choice, check_range  # params imports this module
+
         for n in ("rx", "ry", "rz"):
             object.__setattr__(self, n, _check_angle(n, getattr(self, n)))
+        check_range("zoom", self.zoom)
+        check_choice("fit", self.fit)
+        object.__setattr__(self, "zoom", float(self.zoom))
 
     def matrix(self) -> np.ndarray:
         return rotation_matrix(self.rx, self.ry, self.rz)
@@ -185,8 +205,9 @@ class Geometry:
         (Relative to o_s the offset is exact wherever the geometry is, so points that lie
         exactly on k + 1/2 stay there and zero-order hold breaks the tie by floor(p + 1/2).)
       margin: this view's bound on the permutation's displacement (+1/4 for c_s), rounded
-        up; rays are clipped to the owned box grown by it.  The screen box itself always
-        uses the worst case PERM_MARGIN, so its size does not change with the angle.
+        up; rays are clipped to the owned box grown by it.  The screen box grows by it
+        under fit="extent"; fit="sphere" uses the worst case PERM_MARGIN, so its size does
+        not change with the angle.
     """
 
     data_shape_zyx: tuple[int, int, int]
@@ -226,6 +247,32 @@ def check_spacing(spacing) -> tuple[float, float, float]:
     return sp  # type: ignore[return-value]
 
 
+def screen_size(nv: np.ndarray, R: np.ndarray, f: np.ndarray, margin: int, view: View) -> np.ndarray:
+    """Screen box shape (x, y, z) of a framing (module conventions), int64 [3].
+
+    Half-extent per screen axis: fit="extent" the rotated voxel-centre box,
+    ``sum_j |R_ij| (nv_j - 1) / 2``, plus this view's ``margin``; fit="sphere" the bounding
+    sphere's radius plus PERM_MARGIN.  A box of ``m`` voxels covers ``2 * half + 1`` of them,
+    divided by ``zoom`` in x and y; the parity of ``m`` is chosen so that the exact screen
+    centre ``c_s`` lands within 1/4 voxel of the box centre.
+    """
+    if view.fit == "sphere":
+        half = np.full(3, float(np.linalg.norm((nv - 1) / 2.0)) + PERM_MARGIN)
+    else:
+        half = np.abs(R) @ ((nv - 1) / 2.0) + margin
+    ns = np.empty(3, dtype=np.int64)
+    for i in range(3):
+        k = int(np.rint(2.0 * f[i]))  # parity so that c_s lands within 1/4 voxel of the centre
+        span = 2.0 * half[i] + 1.0
+        if i < 2:
+            span /= view.zoom
+        m = max(1, int(math.ceil(span)))
+        if (m - 1 - k) % 2:
+            m += 1
+        ns[i] = m
+    return ns
+
+
 def make_geometry(
     shape_zyx,
     view: View,
@@ -250,14 +297,9 @@ def make_geometry(
     c = (n - 1) / 2.0
     R = view.matrix()
     f = R @ (cv - o)  # where the volume centre sits relative to the integer origin, rotated
-    radius = float(np.linalg.norm((nv - 1) / 2.0))
-    ns = np.empty(3, dtype=np.int64)
-    for i in range(3):
-        k = int(np.rint(2.0 * f[i]))  # parity so that c_s lands within 1/4 voxel of the centre
-        m = int(math.ceil(2.0 * (radius + PERM_MARGIN) + 1.0))
-        if (m - 1 - k) % 2:
-            m += 1
-        ns[i] = m
+    shears = view.shears()
+    margin = min(PERM_MARGIN, int(math.ceil(displacement_bound(shears) + 0.25)))
+    ns = screen_size(nv, R, f, margin, view)
     o_s = np.rint((ns - 1) / 2.0 - f)
     c_s = o_s + f
     Rinv = R.T
@@ -269,9 +311,7 @@ def make_geometry(
     inv_affine = np.concatenate([A, t[:, None]], axis=1)
     # virtual point q = Rinv (s - c_s) + cv
     virt_affine = np.concatenate([Rinv, (cv - Rinv @ c_s)[:, None]], axis=1)
-    shears = view.shears()
     table = np.array([[s.u, s.v, float(s.flip), s.a, s.b] for s in shears], dtype=np.float64)
-    margin = min(PERM_MARGIN, int(math.ceil(displacement_bound(shears) + 0.25)))
     return Geometry(
         data_shape_zyx=shape,
         spacing_zyx=sp,

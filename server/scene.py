@@ -33,10 +33,11 @@ from renderer.transfer import PRESETS, TransferFunction, custom, window_ramp
 
 WINDOW_AMAX = 0.25
 
-#: RenderParams fields that select a calibration's scene; the view (rx, ry, rz), the knobs
+#: RenderParams fields that select a calibration's scene; the view (rx, ry, rz and its
+#: framing zoom, fit: the calibration renders the default frame), the knobs
 #: (quality.KNOBS) and ``octree`` (calibrated as "auto") are the calibration's own.
 SCENE_FIELDS = tuple(f.name for f in dataclasses.fields(RenderParams)
-                     if f.name not in ("rx", "ry", "rz", "octree", *quality.KNOBS))
+                     if f.name not in ("rx", "ry", "rz", "zoom", "fit", "octree", *quality.KNOBS))
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(RenderParams)}
 
 

@@ -214,7 +214,7 @@ def render_reference(volume, params: RenderParams | None = None, **kw) -> RefRes
         raise NotImplementedError("the reference renders the exact image (octree threshold 0)")
     data = volume.data
     vmin, vmax = float(data.min()), float(data.max())
-    geom = make_geometry(data.shape, View(params.rx, params.ry, params.rz), volume.spacing, params.sampling)
+    geom = make_geometry(data.shape, params.view, volume.spacing, params.sampling)
     R = rotation(params.rx, params.ry, params.rz)
     s, p = push_samples(geom, R)
     resample = trilinear if params.filter == "trilinear" else nearest

@@ -13,11 +13,12 @@ LABELS = {
     "tf": "transfer function", "shading": "shading", "gradient": "gradient operator",
     "ka": "ambient ka", "kd": "diffuse kd", "ks": "specular ks", "shininess": "shininess",
     "ert": "early ray termination opacity", "sampling": "samples per voxel",
-    "octree_threshold": "octree threshold", "volume": "volume", "size": "image size (px)", "format": "format",
+    "octree_threshold": "octree threshold", "zoom": "zoom (1 = the volume fills the picture)",
+    "fit": "framing (extent: the volume at this view; sphere: its bounding sphere, same for every view)", "volume": "volume", "size": "image size (px)", "format": "format",
     "window_center": "window center (data units)", "window_width": "window width (data units)",
     "quality": "quality (auto: best within the budget)", "budget_ms": "frame budget (ms)",
 }
 #: Placeholders of number inputs whose default is "not set".
 PLACEHOLDERS = {"size": "native", "window_center": "off", "window_width": "off", "budget_ms": "ms, for auto"}
 #: Fields the form tucks into an "advanced" section (everything else is shown).
-ADVANCED = frozenset({"gradient", "ka", "kd", "ks", "shininess", "ert", "sampling"})
+ADVANCED = frozenset({"gradient", "ka", "kd", "ks", "shininess", "ert", "sampling", "fit"})

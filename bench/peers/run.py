@@ -54,7 +54,7 @@ def _med(xs) -> float:
 
 
 def permweb_params(row: scenes.Row, tf) -> RenderParams:
-    return RenderParams(*row.view, mode=row.mode, filter="trilinear", classification=row.classification, tf=tf,
+    return RenderParams(*row.view, fit="sphere", mode=row.mode, filter="trilinear", classification=row.classification, tf=tf,
                         shading=row.shading, ert=scenes.ERT, **scenes.SHADING)
 
 

@@ -71,23 +71,29 @@ class Case:
     params: RenderParams
 
 
+def _framed(*angles, **kw) -> RenderParams:
+    """Every case keeps the bounding-sphere framing the goldens were made with (fit=sphere);
+    the default fit=extent frame holds the same pixels, cropped (tests/renderer/test_framing.py)."""
+    return RenderParams(*angles, fit="sphere", **kw)
+
+
 CASES = [
     # the form's opening look (web/pages.py FORM_DEFAULTS on the API's view): shaded mri_head,
     # pre-classified, trilinear
-    Case("head_mri_head_shaded", "head", RenderParams(tf="mri_head", shading=True)),
+    Case("head_mri_head_shaded", "head", _framed(tf="mri_head", shading=True)),
     # mri_brain, post-classified and shaded per sample inside the warp
-    Case("head_mri_brain_post_shaded", "head", RenderParams(*FRONT, tf="mri_brain", classification="post", shading=True)),
+    Case("head_mri_brain_post_shaded", "head", _framed(*FRONT, tf="mri_brain", classification="post", shading=True)),
     # unshaded, zero-order hold, oblique
-    Case("head_mri_head_zoh_oblique", "head", RenderParams(*OBLIQUE, tf="mri_head", filter="zoh")),
+    Case("head_mri_head_zoh_oblique", "head", _framed(*OBLIQUE, tf="mri_head", filter="zoh")),
     # unshaded post-classification, zero-order hold
-    Case("head_mri_brain_post_zoh", "head", RenderParams(*FRONT, tf="mri_brain", classification="post", filter="zoh")),
+    Case("head_mri_brain_post_zoh", "head", _framed(*FRONT, tf="mri_brain", classification="post", filter="zoh")),
     # the API's bare default (grey ramp, no shading) and a MIP
-    Case("head_default", "head", RenderParams()),
-    Case("head_mip", "head", RenderParams(*FRONT, mode="mip")),
+    Case("head_default", "head", _framed()),
+    Case("head_mip", "head", _framed(*FRONT, mode="mip")),
     # CT presets on a phantom in Hounsfield units
-    Case("phantom_ct_bone_shaded_oblique", "ct_phantom", RenderParams(*OBLIQUE, tf="ct_bone", shading=True)),
+    Case("phantom_ct_bone_shaded_oblique", "ct_phantom", _framed(*OBLIQUE, tf="ct_bone", shading=True)),
     Case("phantom_ct_soft_tissue_post_zoh", "ct_phantom",
-         RenderParams(20.0, 35.0, 0.0, tf="ct_soft_tissue", classification="post", filter="zoh")),
+         _framed(20.0, 35.0, 0.0, tf="ct_soft_tissue", classification="post", filter="zoh")),
 ]
 
 

@@ -105,7 +105,7 @@ def test_bad_shapes_raise(shape):
 
 
 def test_screen_box_constant_scale():
-    """The screen box depends on the volume, not on the angle (up to one voxel of parity)."""
-    sizes = {tuple(make_geometry((20, 30, 40), View(a, b, c)).ns) for a, b, c in angle_triples()}
+    """fit=sphere: the screen box depends on the volume, not on the angle (up to one voxel of parity)."""
+    sizes = {tuple(make_geometry((20, 30, 40), View(a, b, c, fit="sphere")).ns) for a, b, c in angle_triples()}
     arr = np.array(sorted(sizes))
     assert (arr.max(0) - arr.min(0) <= 1).all()
