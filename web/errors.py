@@ -52,8 +52,14 @@ def unprocessable(errors: list[dict]) -> JSONResponse:
 
 
 async def validation_handler(request: Request, exc: RequestValidationError) -> JSONResponse:
+    return unprocessable(describe_errors(exc.errors()))
+
+
+def describe_errors(raw, known=None) -> list[dict]:
+    """pydantic's errors as the API's items: each with ``field`` and, where known, ``allowed``
+    (the 422 body's ``detail``; the stream sends the same items)."""
     errors = []
-    for e in exc.errors():
+    for e in raw:
         loc = list(e.get("loc", ()))
         field = next((str(x) for x in reversed(loc) if isinstance(x, str) and x not in _LOC_ROOTS), None)
         item = {"loc": loc, "msg": e.get("msg", "invalid"), "type": e.get("type", "value_error"), "field": field}
@@ -61,13 +67,13 @@ async def validation_handler(request: Request, exc: RequestValidationError) -> J
             item["input"] = _json_safe(e["input"])
         if e.get("type") == "extra_forbidden":
             item["msg"] = f"unknown parameter {field!r}"
-            item["allowed"] = list(RenderRequest.model_fields)
+            item["allowed"] = list(known if known is not None else RenderRequest.model_fields)
         else:
             allowed = allowed_values(field) if field else None
             if allowed is not None:
                 item["allowed"] = allowed
         errors.append(item)
-    return unprocessable(errors)
+    return errors
 
 
 def unavailable(message: str, retry_after: int = 1) -> JSONResponse:

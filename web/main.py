@@ -33,6 +33,7 @@ from web.api.main import api_router
 from web.admission import Admission, Admit
 from web.api.routes import health
 from web.client import RenderClient, RenderServerUnavailable
+from web.stream import Calibrations
 
 log = logging.getLogger("permweb.web")
 API_PREFIX = "/api/v1"
@@ -63,6 +64,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.client = RenderClient(settings.render_address, timeout=settings.client_timeout)
+    app.state.calibrations = Calibrations()  # the stream's drafts: scenes with a quality table
     app.state.storage = Storage(settings.data_root, max_bytes=settings.max_upload_bytes)
     errors.install(app)
     app.state.admission = Admission(app.state.client, settings.retry_after)

@@ -2,9 +2,10 @@
 
 from fastapi import APIRouter
 
-from web.api.routes import quality, render, volumes
+from web.api.routes import quality, render, stream, volumes
 
 api_router = APIRouter()
 api_router.include_router(render.router)
 api_router.include_router(volumes.router)
 api_router.include_router(quality.router)
+api_router.include_router(stream.router)

@@ -53,16 +53,26 @@ async def _until_disconnected(request: Request) -> None:
             return
 
 
-async def render_response(request: Request, q: RenderRequest | RenderBody, client, settings, where: str) -> Response:
+def render_header(q: RenderRequest | RenderBody, settings, where: str) -> tuple[dict | None, list[dict]]:
+    """(the render server's RENDER header, None) for a validated request, or (None, the
+    field errors) for what the model alone cannot check: the configured size limit and the
+    rules across fields.  Shared with the stream (web/stream.py)."""
     if q.size is not None and q.size > settings.max_size:
-        return unprocessable([field_error("size", f"Input should be less than or equal to {settings.max_size}",
-                                          "less_than_equal", where, q.size)])
+        return None, [field_error("size", f"Input should be less than or equal to {settings.max_size}",
+                                  "less_than_equal", where, q.size)]
     cross = q.cross_field_errors(where)
     if cross:
-        return unprocessable([field_error(f, msg, where=where) for f, msg in cross])
+        return None, [field_error(f, msg, where=where) for f, msg in cross]
     header = {"volume": q.volume, "params": q.render_params(), "format": q.format, "size": q.size}
     if q.quality_header():
         header["quality"] = q.quality_header()
+    return header, []
+
+
+async def render_response(request: Request, q: RenderRequest | RenderBody, client, settings, where: str) -> Response:
+    header, errors = render_header(q, settings, where)
+    if errors:
+        return unprocessable(errors)
     note_render(request, q.volume, header)
     call = asyncio.ensure_future(client.render(header))
     gone = asyncio.ensure_future(_until_disconnected(request))

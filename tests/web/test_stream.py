@@ -1,0 +1,126 @@
+"""WebSocket /api/v1/stream against the real stack (render server + uvicorn): frames, errors
+naming the field, newest view wins, drafts, JPEG / WebP; and zoom/fit in API and form."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import httpx
+import pytest
+from PIL import Image
+
+from server.testing import SLOW, wait_until
+from web.stream import DRAFT_RULE_LABEL
+
+websockets_sync = pytest.importorskip("websockets.sync.client")
+
+
+def _ws(web):
+    return websockets_sync.connect(web.url.replace("http://", "ws://") + "/api/v1/stream", max_size=2 ** 24,
+                                   open_timeout=30)
+
+
+def _next(ws, timeout=300.0):
+    """The next server message: (meta, image bytes or None)."""
+    meta = json.loads(ws.recv(timeout))
+    data = ws.recv(timeout) if meta["type"] == "frame" else None
+    return meta, data
+
+
+def test_a_view_gets_a_frame_with_its_metadata(stack):
+    _, web = stack
+    with _ws(web) as ws:
+        ws.send(json.dumps({"seq": 3, "rx": 90, "size": 128}))
+        meta, data = _next(ws)
+    assert meta["type"] == "frame" and meta["seq"] == 3 and meta["quality"] == "full" and meta["setting"] == "as given"
+    assert meta["render_ms"] > 0 and "warp_composite=ran" in meta["stages"]
+    img = Image.open(io.BytesIO(data))
+    assert img.format == "PNG" and max(img.size) == 128 and meta["bytes"] == len(data)
+
+
+@pytest.mark.parametrize("message, field", [({"seq": 1, "zoom": 100}, "zoom"), ({"seq": 1, "fit": "cover"}, "fit"),
+                                            ({"seq": 1, "rotx": 3}, "rotx"), ({"seq": 1, "format": "bmp"}, "format"),
+                                            ({"seq": 1, "window_center": 3}, "window_width"),
+                                            ({"seq": 1, "volume": "nope"}, "volume")])
+def test_a_bad_view_is_an_error_naming_the_field_and_the_session_goes_on(stack, message, field):
+    _, web = stack
+    with _ws(web) as ws:
+        ws.send(json.dumps(message))
+        meta, _ = _next(ws)
+        assert meta["type"] in ("error", "failed") and meta["seq"] == 1, meta
+        named = [d.get("field") for d in meta["detail"]] if meta["type"] == "error" else [meta.get("field")]
+        assert field in named, meta
+        ws.send(json.dumps({"seq": 2, "size": 32}))
+        meta, data = _next(ws)
+        assert meta["type"] == "frame" and meta["seq"] == 2 and data
+
+
+def test_newest_view_wins_and_superseded_views_are_dropped(stack):
+    """While a slow frame renders, ten views arrive: only the last is rendered, in order."""
+    rs, web = stack
+    with _ws(web) as ws:
+        ws.send(json.dumps({"seq": 1, **SLOW, "size": 64}))
+        wait_until(lambda: any(w["state"] == "busy" for w in rs.status()["workers"]), 60, "the slow frame to start")
+        for s in range(2, 12):
+            ws.send(json.dumps({"seq": s, "ry": 3 * s, "size": 64}))
+        first, _ = _next(ws)
+        last, _ = _next(ws)
+        assert (first["seq"], last["seq"]) == (1, 11)
+        assert last["dropped"] == 9 and last["rendered"] == 2 and last["received"] == 11
+        ws.send(json.dumps({"seq": 5, "size": 32}))  # stale: below an accepted seq
+        ws.send(json.dumps({"seq": 12, "size": 32}))
+        nxt, _ = _next(ws)
+        assert nxt["seq"] == 12 and nxt["dropped"] == 10
+
+
+@pytest.mark.parametrize("fmt, pil", [("jpeg", "JPEG"), ("webp", "WEBP")])
+def test_jpeg_and_webp_on_request(stack, fmt, pil):
+    _, web = stack
+    with _ws(web) as ws:
+        ws.send(json.dumps({"seq": 1, "format": fmt, "tf": "mri_head", "size": 96}))
+        meta, data = _next(ws)
+    assert meta["format"] == fmt and Image.open(io.BytesIO(data)).format == pil
+
+
+def test_draft_is_the_cheap_rule_until_the_table_exists_then_calibrated(stack, phantom_path):
+    """Drafts use zoh + half sampling at native size (a quarter of the pixels); once the
+    background calibration of the scene is done they come from the quality=auto table."""
+    _, web = stack
+    vol = "ball32"
+    with _ws(web) as ws:
+        ws.send(json.dumps({"seq": 1, "volume": vol, "draft": True, "tf": "grey"}))
+        draft, _ = _next(ws)
+        ws.send(json.dumps({"seq": 2, "volume": vol, "tf": "grey"}))
+        full, _ = _next(ws)
+        assert draft["quality"] == "draft" and draft["setting"] == DRAFT_RULE_LABEL and full["quality"] == "full"
+        assert draft["native"][0] * 2 <= full["native"][0] + 2
+        # the table (calibrated in the background on one worker) is ready within its timeout
+        q = httpx.get(f"{web.url}/api/v1/quality/{vol}", params={"tf": "grey"}, timeout=300)
+        assert q.status_code == 200
+        seq = iter(range(3, 10 ** 6))
+
+        def calibrated_draft():
+            ws.send(json.dumps({"seq": next(seq), "volume": vol, "draft": True, "tf": "grey"}))
+            meta, _ = _next(ws)
+            return meta if meta["quality"] == "draft" and meta["setting"] != DRAFT_RULE_LABEL else None
+
+        meta = wait_until(calibrated_draft, 30, "a draft from the calibration table", interval=0.1)
+        assert meta["render_ms"] > 0
+
+
+def test_zoom_and_fit_are_in_the_api_schema_and_the_form(stack):
+    _, web = stack
+    schema = httpx.get(f"{web.url}/openapi.json", timeout=30).json()
+    params = {p["name"]: p for p in schema["paths"]["/api/v1/render"]["get"]["parameters"]}
+    assert params["zoom"]["schema"]["maximum"] == 16 and params["zoom"]["schema"]["minimum"] == 0.25
+    assert params["fit"]["schema"]["enum"] == ["extent", "sphere"]
+    page = httpx.get(f"{web.url}/", timeout=30).text
+    assert 'name="zoom"' in page and 'name="fit"' in page
+    r = httpx.get(f"{web.url}/api/v1/render", params={"zoom": 0.1}, timeout=30)
+    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "zoom"
+    one = httpx.get(f"{web.url}/api/v1/render", params={"rx": 90}, timeout=60)
+    two = httpx.get(f"{web.url}/api/v1/render", params={"rx": 90, "zoom": 2}, timeout=60)
+    r1, c1 = (int(x) for x in one.headers["X-Native-Size"].split("x"))
+    r2, c2 = (int(x) for x in two.headers["X-Native-Size"].split("x"))
+    assert abs(r2 - r1 / 2) <= 2 and abs(c2 - c1 / 2) <= 2
