@@ -65,6 +65,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.client = RenderClient(settings.render_address, timeout=settings.client_timeout)
     app.state.calibrations = Calibrations()  # the stream's drafts: scenes with a quality table
+    app.state.turntable_progress = {}  # turntable job id -> [done, frames, finished at]
     app.state.storage = Storage(settings.data_root, max_bytes=settings.max_upload_bytes)
     errors.install(app)
     app.state.admission = Admission(app.state.client, settings.retry_after)

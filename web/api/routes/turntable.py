@@ -1,0 +1,135 @@
+"""GET /api/v1/turntable: a looping animated GIF of the volume turning about one axis.
+
+Takes every field of GET /api/v1/render (the start view and the scene) plus ``frames``
+(2..:data:`MAX_FRAMES`; more is a 400 saying the bound), ``fit`` (default sphere here: one
+screen box for every angle, so the picture keeps its size and scale), ``axis`` (x, y or z: frame i adds
+``360 i / frames`` degrees to that angle), ``duration_ms`` (per frame) and ``job`` (an id
+of the caller's choosing; GET /api/v1/turntable/progress/{job} then says how many frames
+are done, which the page shows).  The frames are submitted to the render server
+concurrently, as many at a time as it has workers, so they render in parallel across
+workers; a BUSY frame is retried after the render server's Retry-After.  Pillow assembles
+the GIF (loop=0: forever).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import time
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import JSONResponse
+from PIL import Image
+from pydantic import Field, create_model
+
+from renderer.view import FITS
+from web.api.deps import ClientDep, SettingsDep
+from web.api.routes.render import render_header
+from web.client import RenderServerBusy
+from web.errors import unprocessable
+from web.models import RenderRequest
+
+router = APIRouter(tags=["turntable"])
+
+MAX_FRAMES = 120
+BUSY_RETRIES = 20
+#: How long a finished job's progress stays (app.state.turntable_progress: id -> [done, frames, finished at]).
+PROGRESS_KEPT_S = 300.0
+
+TurntableQuery = create_model(
+    "TurntableQuery", __base__=RenderRequest,
+    __doc__="A turntable: the render fields (start view, scene) plus frames, axis, duration and a job id.",
+    frames=(int, Field(36, ge=2, description=f"number of frames, 2..{MAX_FRAMES}")),
+    axis=(Literal["x", "y", "z"], Field("y", description="the angle that turns: rx, ry or rz")),
+    duration_ms=(int, Field(80, ge=20, le=1000, description="display time of each frame in ms")),
+    fit=(Literal[FITS], Field("sphere", description="framing; sphere (the default here) keeps one box for "
+                              "every frame, extent frames are centred on the largest")),
+    job=(str | None, Field(None, max_length=64, pattern=r"^[A-Za-z0-9_-]+$",
+                           description="an id for GET /api/v1/turntable/progress/{job}")),
+)
+
+
+def _progress(request: Request) -> dict:
+    now = time.monotonic()
+    table = request.app.state.turntable_progress
+    for k in [k for k, v in table.items() if v[2] is not None and now - v[2] > PROGRESS_KEPT_S]:
+        del table[k]
+    return table
+
+
+async def _frame(client, header: dict, slots: asyncio.Semaphore) -> bytes:
+    for _ in range(BUSY_RETRIES):
+        async with slots:
+            try:
+                return (await client.render(header)).payload
+            except RenderServerBusy as e:
+                wait = e.retry_after
+        await asyncio.sleep(min(wait, 2))
+    raise RenderServerBusy("render server stayed busy for the turntable's frames", 1)
+
+
+def assemble_gif(pngs: list[bytes], duration_ms: int) -> bytes:
+    """The frames (PNG bytes, in order) as one looping GIF."""
+    frames = [Image.open(io.BytesIO(p)) for p in pngs]
+    frames = [f.convert("L") if f.mode in ("L", "LA") else f.convert("RGB") for f in frames]
+    w, h = max(f.size[0] for f in frames), max(f.size[1] for f in frames)
+    if any(f.size != (w, h) for f in frames):  # fit=extent: frames differ, centred on black
+        padded = []
+        for f in frames:
+            c = Image.new(f.mode, (w, h))
+            c.paste(f, ((w - f.size[0]) // 2, (h - f.size[1]) // 2))
+            padded.append(c)
+        frames = padded
+    buf = io.BytesIO()
+    frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], loop=0, duration=duration_ms,
+                   disposal=1, optimize=False)
+    return buf.getvalue()
+
+
+@router.get("/turntable", response_class=Response, summary="Looping animated GIF of the volume turning",
+            responses={200: {"content": {"image/gif": {}}}, 400: {"description": f"more than {MAX_FRAMES} frames"},
+                       422: {"description": "a parameter is invalid"}, 503: {"description": "render server busy"}})
+async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], client: ClientDep, settings: SettingsDep):
+    if q.frames > MAX_FRAMES:
+        return JSONResponse(status_code=400, content={
+            "detail": f"frames must be at most {MAX_FRAMES} (one GIF, rendered while you wait), got {q.frames}",
+            "field": "frames", "allowed": {"min": 2, "max": MAX_FRAMES, "min_exclusive": False}})
+    header, errors = render_header(q, settings, "query")
+    if errors:
+        return unprocessable(errors)
+    header["format"] = "png"
+    angle = "r" + q.axis
+    start = header["params"][angle]
+    progress = _progress(request)
+    entry = [0, q.frames, None]
+    if q.job:
+        progress[q.job] = entry
+    workers = max(1, getattr(request.app.state.admission, "workers", 1))
+    slots = asyncio.Semaphore(workers)
+
+    async def one(i: int) -> bytes:
+        h = {**header, "params": {**header["params"], angle: start + 360.0 * i / q.frames}}
+        data = await _frame(client, h, slots)
+        entry[0] += 1
+        return data
+
+    try:
+        t0 = time.perf_counter()
+        pngs = await asyncio.gather(*(one(i) for i in range(q.frames)))
+        render_s = time.perf_counter() - t0
+        gif = await asyncio.to_thread(assemble_gif, list(pngs), q.duration_ms)
+    finally:
+        entry[2] = time.monotonic()
+    return Response(content=gif, media_type="image/gif", headers={
+        "Content-Disposition": f'attachment; filename="turntable-{q.volume}-{q.axis}-{q.frames}.gif"',
+        "X-Frames": str(q.frames), "X-Workers": str(workers), "X-Render-S": f"{render_s:.3f}", "Cache-Control": "no-store"})
+
+
+@router.get("/turntable/progress/{job}", summary="How many frames of a turntable job are done")
+async def turntable_progress(job: str, request: Request):
+    entry = _progress(request).get(job)
+    if entry is None:
+        return JSONResponse(status_code=404, content={"detail": f"no turntable job {job!r} (it may not have started yet)",
+                                                      "field": "job"})
+    return {"job": job, "done": entry[0], "frames": entry[1], "finished": entry[2] is not None}
