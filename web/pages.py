@@ -4,8 +4,11 @@ Every control comes from :class:`web.models.RenderRequest`, i.e. from RenderPara
 the renderer's registries: a ``Literal`` field becomes a <select> of its choices, a bool a
 checkbox, a number an <input type=number> with the registry's bounds; the volume list
 comes from the render server.  The form is a plain GET form on /api/v1/render (it works
-without JavaScript: the browser shows the image); static/app.js upgrades it to show the
-image inline with its render time, the stages that ran and the equivalent CLI command.
+without JavaScript: the browser shows the image).  With JavaScript the page is the viewer:
+static/viewer.js makes the picture the control (drag, keys, wheel, double-click) and the
+form live, streams frames over /api/v1/stream (HTTP when the socket fails) and keeps the
+view in the URL; static/app.js gives it the form's query and the equivalent CLI command;
+static/turntable.js makes the turntable GIF.
 """
 
 from __future__ import annotations

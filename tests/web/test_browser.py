@@ -8,7 +8,9 @@ fails, elsewhere it is skipped with the install command (tests.conftest.require)
 from __future__ import annotations
 
 import io
+import os
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,4 +84,128 @@ def test_bad_value_shows_the_validation_message(stack, browser):
     page.click("#render-button")
     page.wait_for_function("!document.getElementById('error').hidden", timeout=60_000)
     assert "size" in page.locator("#error").inner_text()
+    page.close()
+
+
+# ---- the viewer (web/static/viewer.js): the picture is the control -------------------------
+
+def _artefact_dir(tmp_path):
+    d = os.environ.get("PERMWEB_TEST_ARTIFACTS")
+    out = Path(d) if d else tmp_path
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _open_viewer(browser, web, query: str = "", init: str | None = None):
+    """The page at ``query``, plus calibrate=false: drafts keep the rule-based setting, no
+    seconds-long background calibration of the head (test_stream tests that path)."""
+    query = (query + "&" if query else "?") + "calibrate=false"
+    page = browser.new_page(viewport={"width": 1200, "height": 900})
+    errors = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    if init:
+        page.add_init_script(init)
+    page.goto(web.url + "/" + query, wait_until="load")
+    page.wait_for_function("window.permweb && window.permweb.frames.length > 0", timeout=120_000)
+    return page, errors
+
+
+def _picture(page) -> str:
+    return page.evaluate("""() => { const i = document.getElementById('image'), c = document.createElement('canvas');
+        c.width = i.naturalWidth; c.height = i.naturalHeight; c.getContext('2d').drawImage(i, 0, 0); return c.toDataURL(); }""")
+
+
+def _full_frame_of_last_view(page):
+    page.wait_for_function("""() => { const s = window.permweb, f = s.frames[s.frames.length - 1];
+        return f && f.quality === 'full' && f.seq === s.seq; }""", timeout=120_000)
+
+
+def test_viewer_loads_streams_and_a_drag_rotates_then_refines(stack, browser, tmp_path):
+    _, web = stack
+    page, errors = _open_viewer(browser, web)
+    _full_frame_of_last_view(page)
+    first = page.evaluate("window.permweb.frames[0]")
+    assert first["transport"] == "websocket" and first["quality"] == "full"
+    before, url_before = _picture(page), page.url
+    box = page.locator("#frame").bounding_box()
+    x0, y0 = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for i in range(1, 21):  # 40 px to the right, one move per frame time
+        page.mouse.move(x0 + 2 * i, y0)
+        page.wait_for_timeout(16)
+    page.mouse.up()
+    _full_frame_of_last_view(page)
+    st = page.evaluate("window.permweb")
+    # a drag to the right turns the front to the right: about screen y only, 0.5 deg per px
+    ry = float(page.input_value("[name=ry]"))
+    assert abs(ry + 20) < 0.01 and abs(float(page.input_value("[name=rx]"))) < 0.01
+    assert "ry=-20" in page.url and page.url != url_before
+    assert _picture(page) != before
+    qualities = [f["quality"] for f in st["frames"]]
+    assert "draft" in qualities and qualities[-1] == "full"
+    assert st["arrived"] == sorted(set(st["arrived"])), "a frame arrived after a newer one"
+    assert page.locator("#quality").inner_text().startswith("full")
+    assert "warp_composite" in page.locator("#stages").inner_text() and "ms" in page.locator("#timing").inner_text()
+    shot = _artefact_dir(tmp_path) / "viewer.png"
+    page.screenshot(path=str(shot), full_page=True)
+    print(f"viewer screenshot: {shot}")
+    assert Image.open(shot).size[0] >= 1000
+    # the URL holds the view: reloading it shows the same view
+    page2, errors2 = _open_viewer(browser, web, "?" + page.url.split("?", 1)[1])
+    assert float(page2.input_value("[name=ry]")) == ry
+    page2.close()
+    assert not errors and not errors2, errors + errors2
+    page.close()
+
+
+def test_viewer_wheel_zooms_and_double_click_resets(stack, browser):
+    _, web = stack
+    page, errors = _open_viewer(browser, web, "?rx=30")
+    page.locator("#frame").hover()
+    page.mouse.wheel(0, -300)
+    _full_frame_of_last_view(page)
+    assert float(page.input_value("[name=zoom]")) > 1.5 and "zoom=" in page.url
+    page.locator("#frame").focus()
+    page.keyboard.press("ArrowRight")
+    assert abs(float(page.input_value("[name=ry]")) + 5) < 0.01
+    page.locator("#frame").dblclick()
+    _full_frame_of_last_view(page)
+    assert float(page.input_value("[name=zoom]")) == 1 and float(page.input_value("[name=rx]")) == 0
+    assert not errors, errors
+    page.close()
+
+
+def test_viewer_falls_back_to_http_and_says_busy_on_503(stack, browser):
+    _, web = stack
+    page, errors = _open_viewer(browser, web, init="window.WebSocket = undefined;")
+    assert page.evaluate("window.permweb.frames[0].transport") == "http"
+    page.route("**/api/v1/render", lambda route: route.fulfill(status=503, headers={"Retry-After": "1"},
+                                                               body='{"detail": "busy"}'))
+    page.fill("[name=rx]", "45")
+    page.dispatch_event("[name=rx]", "change")
+    page.wait_for_function("document.getElementById('timing').textContent.includes('busy, retrying')", timeout=30_000)
+    page.unroute("**/api/v1/render")
+    _full_frame_of_last_view(page)  # the retry after Retry-After gets the frame
+    assert "rx=45" in page.url
+    errors = [e for e in errors if "503" not in e]  # the browser logs the refused request itself
+    assert not errors, errors
+    page.close()
+
+
+def test_turntable_downloads_a_gif_of_n_frames(stack, browser, tmp_path):
+    _, web = stack
+    page, errors = _open_viewer(browser, web, "?size=64")
+    page.fill("#tt-frames", "6")
+    page.click("#tt-button")
+    page.wait_for_selector("#tt-download:not([hidden])", timeout=300_000)
+    assert page.evaluate("document.getElementById('tt-progress').value") == 6
+    with page.expect_download() as dl:
+        page.click("#tt-download")
+    path = _artefact_dir(tmp_path) / "turntable.gif"
+    dl.value.save_as(str(path))
+    gif = Image.open(path)
+    assert gif.format == "GIF" and gif.n_frames == 6
+    assert not errors, errors
     page.close()
