@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench report bench-all bench-peers install clean
+.PHONY: run test bench report bench-all bench-peers bench-viewer install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -44,6 +44,11 @@ bench: $(STAMP)
 # Regenerates docs/accuracy.md and its plots from scratch (3-4 minutes here, at most ~10; QUICK=1 for a ~1 minute run).
 report: $(STAMP)
 	$(PY) -m bench.report $(if $(QUICK),--quick)
+
+# The viewer's stream under a dragging user (issue 12): frames/s, latency, drops, refine time;
+# rewrites the "Interactive viewer" section of docs/performance.md (a few minutes: calibrations).
+bench-viewer: $(STAMP)
+	$(PY) bench/bench_viewer.py --write-docs
 
 # Every benchmark, full size (their tables go to stdout).
 bench-all: $(STAMP)

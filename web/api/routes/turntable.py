@@ -88,8 +88,10 @@ def assemble_gif(pngs: list[bytes], duration_ms: int) -> bytes:
 
 
 @router.get("/turntable", response_class=Response, summary="Looping animated GIF of the volume turning",
-            responses={200: {"content": {"image/gif": {}}}, 400: {"description": f"more than {MAX_FRAMES} frames"},
-                       422: {"description": "a parameter is invalid"}, 503: {"description": "render server busy"}})
+            responses={200: {"content": {"image/gif": {}}, "description": "the animated GIF"},
+                       400: {"description": f"more than {MAX_FRAMES} frames"}, 404: {"description": "unknown volume"},
+                       422: {"description": "a parameter is invalid"}, 503: {"description": "render server busy"},
+                       504: {"description": "a frame took longer than the render server's limit"}})
 async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], client: ClientDep, settings: SettingsDep):
     if q.frames > MAX_FRAMES:
         return JSONResponse(status_code=400, content={
@@ -126,7 +128,8 @@ async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], cli
         "X-Frames": str(q.frames), "X-Workers": str(workers), "X-Render-S": f"{render_s:.3f}", "Cache-Control": "no-store"})
 
 
-@router.get("/turntable/progress/{job}", summary="How many frames of a turntable job are done")
+@router.get("/turntable/progress/{job}", summary="How many frames of a turntable job are done",
+            responses={404: {"description": "no such job (not started, or finished long ago)"}})
 async def turntable_progress(job: str, request: Request):
     entry = _progress(request).get(job)
     if entry is None:
