@@ -36,6 +36,7 @@ import contextlib
 import io
 import json
 import logging
+import time
 from typing import Literal
 
 from fastapi import WebSocket, WebSocketDisconnect
@@ -43,6 +44,7 @@ from PIL import Image
 from pydantic import Field, ValidationError, create_model
 
 from server.scene import SCENE_FIELDS, header_value, scene_key
+from web.api.routes.render import render_header
 from web.client import RenderFailed, RenderServerBusy, RenderServerUnavailable
 from web.errors import describe_errors, field_error, render_failed_response
 from web.models import RenderBody
@@ -80,17 +82,22 @@ def transcode(png: bytes, fmt: str) -> bytes:
 
 class Calibrations:
     """Scenes this web tier has a calibration table for (``app.state.calibrations``):
-    scene key -> "pending" | "ready" | "failed"; tables are fetched in the background."""
+    scene key -> "pending" | "ready" | "failed"; tables are fetched in the background, a
+    failed one again after :data:`RETRY_S` (the render server was busy, or restarted)."""
+
+    RETRY_S = 30.0
 
     def __init__(self):
         self.state: dict[str, str] = {}
+        self._failed_at: dict[str, float] = {}
         self._tasks: set[asyncio.Task] = set()
 
     def ready(self, key: str) -> bool:
         return self.state.get(key) == "ready"
 
     def start(self, client, key: str, volume: str, params: dict) -> None:
-        if key in self.state and self.state[key] != "failed":
+        st = self.state.get(key)
+        if st in ("pending", "ready") or (st == "failed" and time.monotonic() - self._failed_at[key] < self.RETRY_S):
             return
         self.state[key] = "pending"
         scene = {k: params[k] for k in SCENE_FIELDS if k in params}
@@ -104,7 +111,7 @@ class Calibrations:
             self.state[key] = "ready"
         except Exception as e:  # noqa: BLE001 - busy, gone, invalid: drafts keep the rule
             log.info("background calibration of %s failed: %s", volume, e)
-            self.state[key] = "failed"
+            self.state[key], self._failed_at[key] = "failed", time.monotonic()
 
 
 class StreamSession:
@@ -112,10 +119,7 @@ class StreamSession:
     renders it, one at a time."""
 
     def __init__(self, ws: WebSocket, client, settings, calibrations: Calibrations):
-        from web.api.routes.render import render_header
-
         self.ws, self.client, self.settings, self.cal = ws, client, settings, calibrations
-        self._header = render_header
         self.pending: StreamView | None = None
         self.wake = asyncio.Event()
         self.last_seq = -1
@@ -183,7 +187,7 @@ class StreamSession:
         return DRAFT_RULE_LABEL
 
     async def _render(self, view) -> None:
-        header, errors = self._header(view, self.settings, "body")
+        header, errors = render_header(view, self.settings, "body")
         if errors:
             return await self._error(view.seq, errors)
         header["format"] = "png"  # the render server encodes PNG; JPEG / WebP are transcoded here

@@ -46,7 +46,8 @@ IMAGE_RESPONSES = {
 }
 
 
-async def _until_disconnected(request: Request) -> None:
+async def until_disconnected(request: Request) -> None:
+    """Returns when the HTTP client disconnects (shared with the turntable)."""
     while True:
         msg = await request.receive()
         if msg["type"] == "http.disconnect":
@@ -75,7 +76,7 @@ async def render_response(request: Request, q: RenderRequest | RenderBody, clien
         return unprocessable(errors)
     note_render(request, q.volume, header)
     call = asyncio.ensure_future(client.render(header))
-    gone = asyncio.ensure_future(_until_disconnected(request))
+    gone = asyncio.ensure_future(until_disconnected(request))
     try:
         await asyncio.wait({call, gone}, return_when=asyncio.FIRST_COMPLETED)
     finally:

@@ -7,13 +7,15 @@ screen box for every angle, so the picture keeps its size and scale), ``axis`` (
 of the caller's choosing; GET /api/v1/turntable/progress/{job} then says how many frames
 are done, which the page shows).  The frames are submitted to the render server
 concurrently, as many at a time as it has workers, so they render in parallel across
-workers; a BUSY frame is retried after the render server's Retry-After.  Pillow assembles
+workers; a BUSY frame is retried after the render server's Retry-After.  A client that
+leaves cancels the frames not yet rendered, as for a render.  Pillow assembles
 the GIF (loop=0: forever).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import time
 from typing import Annotated, Literal
@@ -25,7 +27,7 @@ from pydantic import Field, create_model
 
 from renderer.view import FITS
 from web.api.deps import ClientDep, SettingsDep
-from web.api.routes.render import render_header
+from web.api.routes.render import render_header, until_disconnected
 from web.client import RenderServerBusy
 from web.errors import unprocessable
 from web.models import RenderRequest
@@ -116,13 +118,23 @@ async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], cli
         entry[0] += 1
         return data
 
+    t0 = time.perf_counter()
+    frames = asyncio.ensure_future(asyncio.gather(*(one(i) for i in range(q.frames))))
+    gone = asyncio.ensure_future(until_disconnected(request))
     try:
-        t0 = time.perf_counter()
-        pngs = await asyncio.gather(*(one(i) for i in range(q.frames)))
-        render_s = time.perf_counter() - t0
-        gif = await asyncio.to_thread(assemble_gif, list(pngs), q.duration_ms)
+        await asyncio.wait({frames, gone}, return_when=asyncio.FIRST_COMPLETED)
     finally:
         entry[2] = time.monotonic()
+        gone.cancel()
+        if not frames.done():
+            frames.cancel()  # the client left: the frames not yet rendered are dropped (their sockets close)
+            with contextlib.suppress(asyncio.CancelledError):
+                await frames
+    if frames.cancelled():
+        return Response(status_code=499)
+    pngs = frames.result()  # raises RenderServerBusy / RenderFailed / ... -> web/errors.py
+    render_s = time.perf_counter() - t0
+    gif = await asyncio.to_thread(assemble_gif, list(pngs), q.duration_ms)
     return Response(content=gif, media_type="image/gif", headers={
         "Content-Disposition": f'attachment; filename="turntable-{q.volume}-{q.axis}-{q.frames}.gif"',
         "X-Frames": str(q.frames), "X-Workers": str(workers), "X-Render-S": f"{render_s:.3f}", "Cache-Control": "no-store"})
