@@ -190,7 +190,7 @@ def test_form_has_the_quality_select_and_budget(q_stack):
     page = httpx.get(web.url + "/", timeout=30).text
     assert '<select name="quality"' in page and "<option selected>manual</option>" in page and "<option>auto</option>" in page
     assert 'name="budget_ms"' in page
-    js = httpx.get(web.url + "/static/app.js", timeout=30).text
+    js = httpx.get(web.url + "/static/viewer.js", timeout=30).text  # the viewer shows it (HTTP fallback path)
     assert "X-Quality" in js
 
 
