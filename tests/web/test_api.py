@@ -60,8 +60,9 @@ def test_form_is_generated_from_the_registries(stack):
         assert f'name="{name}"' in page
     assert "<option selected>mri_head</option>" in page and "<option>ball32</option>" in page
     assert 'id="render-button"' in page and "Render</button>" in page
-    assert _get(web, "/static/app.js").status_code == 200
-    assert "X-Render-Ms" in _get(web, "/static/app.js").text  # the page shows render time and stages
+    for js in ("app.js", "viewer.js", "turntable.js"):
+        assert _get(web, "/static/" + js).status_code == 200 and f'src="/static/{js}"' in page
+    assert "X-Render-Ms" in _get(web, "/static/viewer.js").text  # the page shows render time and stages
 
 
 # ---- images ------------------------------------------------------------------------------
