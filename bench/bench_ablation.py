@@ -67,6 +67,8 @@ else:
 if spec.get("tf") == "dense":
     spec["tf"] = TransferFunction(((0, 0.5, 0.5, 0.5, 0.05), (255, 1, 1, 1, 0.05)), name="dense")
 kw = dict(tf=tf, ert=0.95, filter="trilinear", ka=0.3, kd=0.6, ks=0.3, shininess=20.0)
+if "fit" in getattr(RenderParams, "__dataclass_fields__", {}):
+    kw["fit"] = "sphere"  # the screen box of every revision before issue 12, so all compare alike
 kw.update(spec)
 try:
     p = RenderParams(*ang, **kw)

@@ -24,7 +24,8 @@ filter (zoh, trilinear), the same frames are rendered by:
 Speedup is over ``W = 1`` (one worker process, 4 bricks) measured in the same run; the
 table also gives it over both single-process baselines.
 
-Output: the renderer's native image is the volume's bounding-sphere canvas (e.g. 458^2
+Output: the renderer's native image is the volume's bounding-sphere canvas (fit=sphere, the
+framing of the recorded figures; e.g. 458^2
 pixels for 256^3, 68^2 for 32^3), not 256^2; every frame here is then resized to 256^2
 (longer side; renderer.image.to_pil, Lanczos, 8 bits) after compositing, a 2-D resize that
 is part of the timed frame, as the paper's "all output images are 256x256".
@@ -210,7 +211,7 @@ def mimd_table(sizes=SIZES, filters=FILTERS, workers=WORKERS, frames: dict | int
         vol.stats  # noqa: B018 (computed once, before the fork: workers receive it)
         for filt in filters:
             eff = effective_cores()
-            base = RenderParams(filter=filt, classification="pre", tf=tf, octree="off")
+            base = RenderParams(filter=filt, classification="pre", tf=tf, octree="off", fit="sphere")
             stack = []
             try:
                 cm = shared(vol)

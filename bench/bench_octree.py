@@ -90,7 +90,7 @@ def table2(head: Volume, views=HEAD_VIEWS, frames: int = 3, thresholds=THRESHOLD
     rows, images = [], {}
     n_frames = frames * len(views)
     for cls in classifications:
-        base = RenderParams(filter=filt, classification=cls, tf=tf, octree="off")
+        base = RenderParams(filter=filt, classification=cls, tf=tf, octree="off", fit="sphere")
         configs = {"none": _frame(twin(head, "off"), base, views)}
         for th in thresholds:
             configs[th] = _frame(twin(head, f"t{th}"), base.with_(octree="on", octree_threshold=float(th)), views)
@@ -135,7 +135,7 @@ def table1(sizes=(128, 256), views=PHANTOM_VIEWS, frames: int = 2, thresholds=(5
     n_frames = frames * len(views)
     for n in sizes:
         vol = Volume(shepp_logan(n), name=f"shepp_logan{n}")
-        base = RenderParams(filter=filt, classification="pre", tf=tf, octree="off")
+        base = RenderParams(filter=filt, classification="pre", tf=tf, octree="off", fit="sphere")
         configs = {"none": _frame(twin(vol, "off"), base, views)}
         for th in thresholds:
             configs[th] = _frame(twin(vol, f"t{th}"), base.with_(octree="on", octree_threshold=float(th)), views)

@@ -1,4 +1,6 @@
-"""The form in a real browser: Playwright driving Debian's chromium against the real stack.
+"""The form and the viewer in a real browser: Playwright driving Debian's chromium against
+the real stack (the viewer: drag, refine, frame order, URL state, zoom, HTTP fallback and
+busy, turntable GIF; a screenshot goes to $PERMWEB_TEST_ARTIFACTS or pytest's tmp, printed).
 
 Needs Debian's chromium (``make test`` installs it when run as root, as CI is) and the
 playwright package (the ``browser`` extra).  Missing either: under ``CI=true`` every test here
