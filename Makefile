@@ -35,7 +35,7 @@ run: $(STAMP)
 # The whole suite, then the JIT-free pass of the kernels on small volumes.
 # pytest's exit code 5 (no tests collected) is a failure like any other non-zero code.
 test: $(STAMP) $(BENCH_STAMP) $(CHROMIUM)
-	$(PY) -m pytest -q -p no:cacheprovider
+	$(PY) -m pytest -q -p no:cacheprovider --durations=25
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -p no:cacheprovider -m nojit tests/renderer
 
 bench: $(STAMP)

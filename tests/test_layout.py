@@ -32,3 +32,17 @@ def test_readme_starts_with_the_two_commands():
 def test_ci_runs_the_same_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     assert re.search(r"^\s*(exec\s+)?make test\s*$", ci, re.M)
+
+
+def test_every_package_is_installed():
+    """A regular (non-editable) install ships every package directory (server/readers and
+    web/api were once missing from a hand-written list)."""
+    import tomllib
+
+    from setuptools import find_packages
+
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    found = set(find_packages(str(ROOT), include=conf["include"]))
+    on_disk = {str(p.parent.relative_to(ROOT)).replace("/", ".") for top in ("renderer", "server", "web")
+               for p in (ROOT / top).rglob("__init__.py")}
+    assert on_disk <= found
