@@ -64,6 +64,7 @@ class Part:
     stages: list[Stage]
     ms: float = 0.0
     grey: bool = True
+    worker: str = ""  # who rendered it, where the executor records that (a Dask worker's address)
 
 
 def brick_grid(P: int, nv) -> tuple[int, int, int]:
@@ -177,12 +178,19 @@ def merge(parts: list[Part], params: RenderParams, grid: tuple[int, int, int] | 
     by_index = {q.index: q.subframe for q in parts}
     if grid is None:
         grid = _grid_of(len(parts), params, parts)
+    return kd_reduce(grid, by_index.__getitem__, lambda a, b: composite.merge_pair(a, b, mode))
+
+
+def kd_reduce(grid: tuple[int, int, int], leaf, pair):
+    """The k-d tree of :func:`merge` over brick ``grid`` (px, py, pz) with ``leaf(index)``
+    at the leaves and ``pair(front_box, back_box)`` at the nodes - executor-neutral, so a
+    cluster can build the same tree of tasks (server/distributed.py)."""
     px, py, pz = grid
 
     def node(x0, x1, y0, y1, z0, z1):
         ext = (x1 - x0, y1 - y0, z1 - z0)
         if ext == (1, 1, 1):
-            return by_index[(z0 * py + y0) * px + x0]
+            return leaf((z0 * py + y0) * px + x0)
         ax = int(np.argmax(ext))
         lo, hi = [(x0, x1), (y0, y1), (z0, z1)][ax]
         mid = (lo + hi) // 2
@@ -190,7 +198,7 @@ def merge(parts: list[Part], params: RenderParams, grid: tuple[int, int, int] | 
         b = list(a)
         a[2 * ax + 1] = mid
         b[2 * ax] = mid
-        return composite.merge_pair(node(*a), node(*b), mode)
+        return pair(node(*a), node(*b))
 
     return node(0, px, 0, py, 0, pz)
 

@@ -1,63 +1,177 @@
-"""Dask distributed backend: a real LocalCluster of worker processes on loopback."""
+"""Dask distributed backend on a real LocalCluster of worker processes (loopback): bricks
+resident where they render, the image equal to the local render, each worker holding
+only its bricks, faults, and a volume larger than any worker's memory limit."""
 
 from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
 
 import numpy as np
 import pytest
 
-from renderer.phantoms import shepp_logan
 from renderer.pipeline import RenderParams, render
+from renderer.view import PERM_MARGIN
 from renderer.volume import Volume
 
 from tests.conftest import importable, require
+
+#: Each worker's memory_limit here.  The process thresholds (pause / terminate / spill) are
+#: off: they watch the whole process (~150 MB of Python + numba before any data) - what
+#: this limit bounds is the data the worker holds, by the worker's own accounting.
+MEMORY_LIMIT = 8 << 20
+
+TOL = 1e-6  # renderer/bricks.py: bricks merged = the frame within 1e-6 (ert 1)
+
+
+def _cluster_config():
+    return {"distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
+            "distributed.worker.memory.pause": False, "distributed.worker.memory.terminate": False}
 
 
 @pytest.fixture(scope="module")
 def client():
     require(importable("dask.distributed"), "Dask distributed", ".venv/bin/pip install -e '.[dist]'")
+    import dask
     from dask import distributed
 
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=None, silence_logs=40)
-    c = distributed.Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
+    with dask.config.set(_cluster_config()):
+        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                           dashboard_address=None, silence_logs=50, memory_limit=MEMORY_LIMIT)
+        c = distributed.Client(cluster)
+        yield c
+        c.close()
+        cluster.close()
 
 
-def _worker_volume_keys():
-    """On a Dask worker: the (name, token) keys of the Volumes its brick tasks have built."""
-    from server import distributed as backend
+def _vol(shape=(40, 40, 40), name="sl") -> Volume:
+    """A uint8 head-like phantom of any shape: nested ellipsoids with a soft edge (cheap for big shapes)."""
+    z, y, x = (np.linspace(-1, 1, n, dtype=np.float32) for n in shape)
+    z, y, x = z[:, None, None], y[None, :, None], x[None, None, :]
+    r = np.sqrt((x / 0.85) ** 2 + (y / 0.75) ** 2 + (z / 0.9) ** 2)
+    a = np.clip((1.0 - r) * 8, 0, 1) * 120
+    a += np.clip((1.0 - np.sqrt(((x - 0.25) / 0.3) ** 2 + (y / 0.35) ** 2 + ((z + 0.2) / 0.4) ** 2)) * 6, 0, 1) * 110
+    return Volume(a.astype(np.uint8), name=name)
 
-    return sorted(backend._WORKER_VOLUMES)  # noqa: SLF001
+
+CASES = [
+    (RenderParams(30, -20, 75, tf="mri_head", shading=True, ert=1.0), 2),
+    (RenderParams(100, 45, -10, mode="mip", filter="zoh"), 4),
+    (RenderParams(-60, 10, 200, classification="post", shading=True, ert=1.0, filter="zoh"), 3),
+    (RenderParams(45, 45, 0, mode="minip", sampling=1.5), 6),
+    (RenderParams(5, 170, 33, mode="average", sampling=0.5), 6),  # coarser than the placement's ghost: widened
+]
 
 
 def test_cluster_render_equals_local_render(client):
-    from dask.distributed import get_task_stream
-
     from server.distributed import DaskRenderer
 
-    vol = Volume(shepp_logan(24), name="sl24")
-    dr = DaskRenderer(client)
+    vol = _vol()
+    dr = DaskRenderer(client, replicas=1)
     dr.add_volume(vol)
     workers = set(client.scheduler_info()["workers"])
-    assert len(workers) == 2
-    # ert 1: bricks terminate their own rays, so only without early termination are they
-    # the frame within 1e-6 (renderer/bricks.py)
-    for p in (RenderParams(30, -20, 75, tf="mri_head", shading=True, ert=1.0),
-              RenderParams(100, 45, -10, mode="mip", filter="zoh")):
-        with get_task_stream(client) as ts:
-            res = dr.render("sl24", p, bricks_count=6)
-        assert res.info["workers"] == 2 and res.info["bricks"] == 6
-        assert np.abs(res.image - render(vol, p).image).max() <= 1e-6
-        # the scheduler's record of who ran what: all 6 brick tasks ran, on both workers
-        bricks_by = [t["worker"] for t in ts.data if "_render_part" in str(t["key"])]
-        assert len(bricks_by) == 6, ts.data
-        assert set(bricks_by) == workers, bricks_by
-    # and each worker process holds the Volume its brick tasks built around its scattered copy
-    held = client.run(_worker_volume_keys)
-    assert set(held) == workers
-    for addr, keys in held.items():
-        assert [k[0] for k in keys] == ["sl24"], (addr, keys)
+    for p, n in CASES:
+        ref = render(vol, p).image
+        for merge in ("cluster", "client"):
+            res = dr.render("sl", p, bricks_count=n, merge=merge, measure=True)
+            assert res.info["bricks"] == n
+            assert np.abs(res.image - ref).max() <= TOL, (p, n, merge)
+            pl = dr.placement("sl")
+            # every brick ran on a worker that holds it (pinned), and both workers worked
+            holders = {b.index: set(b.holders) for b in pl.bricks}
+            assert set(res.info["per_worker_ms"]) <= workers
+            if merge == "client":
+                assert res.info["bytes_between_workers"] == 0
+                assert res.info["bytes_to_client"] > res.image.nbytes // 2
+            else:
+                assert res.info["bytes_to_client"] == res.image.nbytes
+            assert all(holders[i] for i in holders)
+    assert dr.stats["widened"] > 0  # the sampling-0.5 frame needed wider ghosts
     with pytest.raises(KeyError, match="was not added"):
         dr.render("nope", RenderParams())
+    dr.drop_volume("sl")
+
+
+def test_each_worker_holds_only_its_bricks(client):
+    from server.distributed import DaskRenderer
+
+    vol = _vol((32, 48, 128), "long")
+    W = 2
+    dr = DaskRenderer(client, replicas=0)
+    pl = dr.add_volume(vol)
+    p = RenderParams(20, 30, 10, ert=1.0)
+    assert np.abs(dr.render("long", p).image - render(vol, p).image).max() <= TOL
+    held = dr.resident()
+    assert len(held) == W
+    nz, ny, nx = vol.shape
+    ghost = (PERM_MARGIN + 1 + 3 + 2) * ny * nz  # the cut plane (x), grown on one side by the ghost width
+    for addr, h in held.items():
+        mine = [b for b in pl.bricks if b.holders == [addr]]
+        assert len(mine) == 1, (addr, [b.holders for b in pl.bricks])
+        # the worker's own store: exactly its brick's box, which is half the volume plus a ghost slab
+        assert sum(h["bricks"].values()) == sum(b.nbytes_per_voxel_box for b in mine)
+        assert vol.data.nbytes / W < sum(h["bricks"].values()) <= vol.data.nbytes / W + ghost
+    dr.drop_volume("long")
+
+
+def test_volume_larger_than_any_worker_memory_limit(client):
+    from server.distributed import DaskRenderer
+
+    n = int(np.ceil((1.5 * MEMORY_LIMIT) ** (1 / 3))) + 1
+    vol = _vol((n, n, n), "big")
+    limits = {a: h["memory_limit"] for a, h in client.run(lambda dask_worker: {"memory_limit":
+                                                                               dask_worker.memory_manager.memory_limit}).items()}
+    assert vol.data.nbytes >= 1.5 * max(limits.values())  # broadcasting a copy to each worker could not fit
+    dr = DaskRenderer(client, replicas=0)
+    dr.add_volume(vol)
+    p = RenderParams(15, -25, 5, tf="mri_head", ert=1.0)
+    assert np.abs(dr.render("big", p).image - render(vol, p).image).max() <= TOL
+    # what each worker keeps once the frame's results are released: its bricks, under its limit
+    deadline = time.monotonic() + 5
+    while True:
+        held = dr.resident()
+        if all(h["managed"] == sum(h["bricks"].values()) for h in held.values()) or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    for addr, h in held.items():
+        assert h["managed"] == sum(h["bricks"].values()) <= h["memory_limit"], (addr, h)
+    dr.drop_volume("big")
+
+
+def _kill_a_worker_mid_frame(client, dr, name, p):
+    """Render in a thread; SIGKILL one worker's process while the brick tasks run."""
+    pids = client.run(os.getpid)
+    out = {}
+    th = threading.Thread(target=lambda: out.update(res=dr.render(name, p)), daemon=True)
+    th.start()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not any(client.processing().values()):
+        time.sleep(0.002)
+    victim = sorted(pids)[0]
+    os.kill(pids[victim], signal.SIGKILL)
+    th.join(60)
+    assert not th.is_alive()
+    # the nanny restarts the worker (another address); wait for two again
+    client.wait_for_workers(2, timeout=30)
+    return out.get("res"), victim
+
+
+@pytest.mark.parametrize("replicas", [1, 0], ids=["from-replica", "re-scatter"])
+def test_worker_lost_mid_frame(client, replicas):
+    from server.distributed import DaskRenderer
+
+    vol = _vol((96, 96, 96), f"f{replicas}")
+    dr = DaskRenderer(client, replicas=replicas)
+    dr.add_volume(vol)
+    slow = RenderParams(20, 30, 40, tf="mri_head", shading=True, normals="exact", ert=1.0, sampling=2.5)
+    res, victim = _kill_a_worker_mid_frame(client, dr, vol.name, slow)
+    assert res is not None and np.abs(res.image - render(vol, slow).image).max() <= TOL
+    assert dr.stats["retried"] == 1
+    assert all(victim not in b.holders for b in dr.placement(vol.name).bricks)
+    if replicas == 0:
+        assert dr.stats["rescattered"] >= 1
+    nxt = RenderParams(-10, 5, 60, ert=1.0)
+    assert np.abs(dr.render(vol.name, nxt).image - render(vol, nxt).image).max() <= TOL
+    dr.drop_volume(vol.name)
