@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .params import RenderParams
-from .pipeline import render
+from .pipeline import render as _render
 from .record import RenderResult
 from .volume import Volume
 
@@ -118,8 +118,12 @@ def pareto(points: list[Point]) -> list[Point]:
 
 
 def calibrate(volume: Volume, base: RenderParams, angles=((20.0, -30.0, 10.0), (70.0, 15.0, -40.0)),
-              frames: int = 3, candidates=CANDIDATES) -> Calibration:
-    """Time and error of each candidate on ``volume`` with ``base``'s scene (mode, TF, shading)."""
+              frames: int = 3, candidates=CANDIDATES, render_fn=None) -> Calibration:
+    """Time and error of each candidate on ``volume`` with ``base``'s scene (mode, TF, shading).
+
+    ``render_fn(volume, params) -> RenderResult`` renders (default: this process's
+    :func:`render`; a cluster passes its own so the table times the cluster)."""
+    render = _render if render_fn is None else render_fn
     points = []
     refs = {a: render(volume, base.with_(rx=a[0], ry=a[1], rz=a[2], octree="auto", **REFERENCE)) for a in angles}
     for setting in candidates:

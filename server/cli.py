@@ -9,7 +9,29 @@ import sys
 
 #: Flags (argparse dest) that map one-to-one onto Settings fields.
 SETTINGS_FLAGS = ("volumes", "workers", "socket", "render_tcp", "queue_length", "numba_threads", "host", "port", "split",
-                  "data_root")
+                  "data_root", "dask_scheduler", "dask_replicas", "dask_merge")
+
+#: Flags written from their Settings field (type, choices, help): dest -> flag.
+FIELD_FLAGS = {"dask_scheduler": "--dask", "dask_replicas": "--dask-replicas", "dask_merge": "--dask-merge"}
+
+
+def _field_flag(ap: argparse.ArgumentParser, dest: str, flag: str) -> None:
+    """A flag generated from ``Settings.<dest>``: its type, choices and description."""
+    import typing
+
+    from .config import Settings
+
+    f = Settings.model_fields[dest]
+    env = f"PERMWEB_{dest.upper()}"
+    args = [a for a in typing.get_args(f.annotation) if a is not type(None)] or [f.annotation]
+    kw: dict = {"dest": dest, "default": None, "help": f"{f.description} (default: {env} or {f.default!r})"}
+    if typing.get_origin(f.annotation) is typing.Literal:
+        kw["choices"] = typing.get_args(f.annotation)
+    elif args[0] in (int, float):
+        kw["type"] = args[0]
+    if dest == "dask_scheduler":
+        kw["metavar"] = "tcp://HOST:8786"
+    ap.add_argument(flag, **kw)
 
 
 def add_server_options(ap: argparse.ArgumentParser) -> None:
@@ -28,6 +50,8 @@ def add_server_options(ap: argparse.ArgumentParser) -> None:
                     help="frames: one whole frame per worker (default); auto: a lone request is cut into bricks across idle workers")
     ap.add_argument("--data-root", default=None,
                     help="where uploads are stored (default: PERMWEB_DATA_ROOT or ~/.cache/permweb/volumes)")
+    for dest, flag in FIELD_FLAGS.items():
+        _field_flag(ap, dest, flag)
     ap.add_argument("--log-level", default="INFO")
 
 

@@ -27,6 +27,11 @@ docker-compose services and the tests agree on names and defaults:
   PERMWEB_CALIBRATION_FRAMES  timed frames per candidate setting in quality=auto calibration (3)
   PERMWEB_CALIBRATION_ANGLES  view angles per calibration, 1 or 2 (2)
   PERMWEB_CALIBRATION_TIMEOUT seconds a calibrating job may take before its worker is killed
+  PERMWEB_DASK_SCHEDULER  tcp://HOST:8786: render on that Dask cluster instead of forked
+                          workers (server/dask_backend.py); unset: Dask is never imported
+  PERMWEB_DASK_REPLICAS   extra copies of each brick on the cluster (0 or 1)
+  PERMWEB_DASK_MERGE      cluster (k-d tree of merge tasks on the workers) | client
+  PERMWEB_DASK_CONNECT_TIMEOUT  seconds to reach the Dask scheduler before answering 503
 
 Why the data root defaults to the user's cache rather than the repository's ./data: the
 package also runs installed (no repository, maybe a read-only site-packages), the render
@@ -87,6 +92,11 @@ class Settings(BaseSettings):
     calibration_frames: int = Field(3, ge=1, le=20)
     calibration_angles: int = Field(2, ge=1, le=2)
     calibration_timeout: float = Field(900.0, gt=0)
+    dask_scheduler: str | None = Field(None, description="Dask scheduler address (tcp://HOST:8786): render frames "
+                                       "on that cluster instead of forked local workers")
+    dask_replicas: int = Field(0, ge=0, le=1, description="extra copy of each brick on another Dask worker (0 or 1)")
+    dask_merge: Literal["cluster", "client"] = Field("client", description="where the bricks' subframes are merged")
+    dask_connect_timeout: float = Field(3.0, gt=0, description="seconds to reach the Dask scheduler")
 
     @field_validator("volumes", mode="before")
     @classmethod
@@ -105,6 +115,15 @@ class Settings(BaseSettings):
     def _nonempty(cls, v):
         if not v:
             raise ValueError("at least one volume")
+        return v
+
+    @field_validator("dask_scheduler")
+    @classmethod
+    def _dask_address(cls, v):
+        if v is not None and not v.strip():
+            return None
+        if v is not None and "://" not in v:
+            raise ValueError(f"dask_scheduler must be an address like tcp://HOST:8786, got {v!r}")
         return v
 
     @property

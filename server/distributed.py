@@ -167,7 +167,9 @@ class DaskRenderer:
                     continue
                 if arr is None:
                     (x0, y0, z0), (x1, y1, z1) = b.start, b.stop
-                    arr = np.ascontiguousarray(v.data[z0:z1, y0:y1, x0:x1])
+                    # a writable copy: never the caller's pages (shared memory), and the kernels'
+                    # numba specialisation for writable arrays (a read-only one is another type)
+                    arr = np.array(v.data[z0:z1, y0:y1, x0:x1], order="C", copy=True)
                 key = f"permweb-brick-{pl.token}-{b.index}-g{b.generation}-c{c}-{uuid.uuid4().hex[:6]}"
                 by_worker.setdefault(addr, {})[key] = (b, c, arr)
         for addr, items in by_worker.items():
@@ -335,14 +337,12 @@ class DaskRenderer:
 
     def _wait(self, futures: list, used: set[str]) -> None:
         """Until ``futures`` are done; WorkerLost as soon as a worker of ``used`` leaves."""
-        from distributed import wait
-
         deadline = time.monotonic() + self.timeout_s
+        done = threading.Event()
+        for f in futures:  # (distributed.wait would need a default client; this renderer has its own)
+            f.add_done_callback(lambda _f: all(g.done() for g in futures) and done.set())
         while True:
-            try:
-                wait(futures, timeout=self.poll_s)
-            except TimeoutError:
-                pass
+            done.wait(self.poll_s)
             if all(f.done() for f in futures):
                 for f in futures:
                     if f.status == "error":

@@ -58,10 +58,19 @@ class RenderServer:
         self._stopped: asyncio.Event | None = None
         self.addresses: list[Address] = []
         self.calibrations = Calibrations(settings.calibration_frames, settings.calibration_angles)
-        self.supervisor = Supervisor(settings, self.store, self.stats, self.cores, self._task)
+        if settings.dask_scheduler:  # frames go to a Dask cluster; without the setting Dask is never imported
+            from .dask_backend import DaskSupervisor
+
+            self.supervisor = DaskSupervisor(settings, self.store, self.stats, self.cores, self._task)
+        else:
+            self.supervisor = Supervisor(settings, self.store, self.stats, self.cores, self._task)
         self.scheduler = Scheduler(settings, self.store, self.stats, self.supervisor, self.calibrations, self.cores)
         self.supervisor.scheduler = self.scheduler
         self.ingest = Ingest(settings, self.store, self.stats, self.supervisor, self.scheduler)
+
+    @property
+    def dask(self) -> bool:
+        return bool(self.settings.dask_scheduler)
 
     def load_volumes(self) -> None:
         from .shm import reclaim_orphans
@@ -170,7 +179,7 @@ class RenderServer:
             "pid": os.getpid(),
             "protocol": 1,
             "uptime_s": round(time.time() - self.started, 1),
-            "ready": sum(1 for w in ws if w.state in ("idle", "busy")),
+            "ready": self.supervisor.ready() if self.dask else sum(1 for w in ws if w.state in ("idle", "busy")),
             "configured_workers": self.settings.workers,
             "unspawned": self.supervisor.unspawned,
             "cores": self.cores,
@@ -184,6 +193,8 @@ class RenderServer:
             "calibrations": self.calibrations.status(),
             "addresses": [str(a) for a in self.addresses],
         }
+        if self.dask:
+            st["dask"] = self.supervisor.status()
         if memory:
             pids = {"parent": os.getpid(), **{f"worker{w.wid}": w.pid for w in ws}}
             tracker = _resource_tracker_pid()

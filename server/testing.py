@@ -110,7 +110,8 @@ class RenderServerProcess:
 
 
 def start_render_server(tmp: Path, volumes: list[str], workers: int = 2, queue_length: int = 4,
-                        extra_env: dict | None = None, tcp: str | None = None, wait: bool = True) -> RenderServerProcess:
+                        extra_env: dict | None = None, tcp: str | None = None, wait: bool = True,
+                        extra_args: list[str] | None = None) -> RenderServerProcess:
     tmp = Path(tmp)
     tmp.mkdir(parents=True, exist_ok=True)
     sock = str(tmp / "render.sock")
@@ -120,6 +121,7 @@ def start_render_server(tmp: Path, volumes: list[str], workers: int = 2, queue_l
         cmd += ["--volume", v]
     if tcp:
         cmd += ["--render-tcp", tcp]
+    cmd += list(extra_args or [])
     env = {k: v for k, v in os.environ.items() if not k.startswith("PERMWEB_")}
     env.update(extra_env or {})
     env.setdefault("PERMWEB_DATA_ROOT", str(tmp / "data"))  # never the user's own data root

@@ -117,8 +117,9 @@ def frame_job(volumes: dict, job: dict) -> tuple[dict, bytes]:
     return header, data
 
 
-def _calibrate(volume, params, job: dict, threads: int) -> dict:
-    """renderer.quality.calibrate for the job's scene, as the JSON table (server.scene)."""
+def _calibrate(volume, params, job: dict, threads: int, render_fn=None) -> dict:
+    """renderer.quality.calibrate for the job's scene, as the JSON table (server.scene);
+    ``render_fn``: how each frame is rendered (default here; the Dask backend: the cluster)."""
     from renderer.quality import calibrate
 
     from .scene import calibration_to_json
@@ -130,7 +131,7 @@ def _calibrate(volume, params, job: dict, threads: int) -> dict:
     except (KeyError, TypeError, ValueError) as e:
         raise JobError(ErrorCode.BAD_PARAMS, f"bad calibration spec: {e}") from None
     t0 = time.perf_counter()
-    cal = calibrate(volume, params, angles=angles, frames=frames)
+    cal = calibrate(volume, params, angles=angles, frames=frames, render_fn=render_fn)
     ms = (time.perf_counter() - t0) * 1e3
     return calibration_to_json(cal, job.get("volume"), job.get("params", {}), frames, ms, pid=os.getpid(), threads=threads)
 

@@ -1,0 +1,179 @@
+"""The render server on a Dask cluster of spawned `dask scheduler` + `dask worker` processes
+(`python -m server --dask tcp://...`): images equal the local render, quality=auto,
+uploads bricked and scattered, STATUS / health, 503 when the cluster is gone; and without
+the flag Dask is never imported."""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from renderer.pipeline import render
+from server.protocol import MsgType
+from server.scene import params_from_json
+from server.testing import _terminate, free_port, start_render_server, wait_until
+
+from tests.conftest import importable, require
+
+TOL = 1e-6  # bricks merged = the frame within 1e-6 with ert 1 (renderer/bricks.py)
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """`dask scheduler` and `dask worker --nworkers 2` as child processes on loopback."""
+    require(importable("dask.distributed") and shutil.which("dask", path=os.path.dirname(sys.executable)) is not None,
+            "Dask distributed (the `dask` command)", ".venv/bin/pip install -e '.[dist]'")
+    tmp = tmp_path_factory.mktemp("dask")
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    port = free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    logs = [open(tmp / n, "wb") for n in ("scheduler.log", "worker.log")]
+    sched = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                             stdout=logs[0], stderr=subprocess.STDOUT, env=env)
+    workers = subprocess.Popen([dask, "worker", addr, "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
+                                "--host", "127.0.0.1", "--memory-limit", "0"], stdout=logs[1], stderr=subprocess.STDOUT,
+                               env=env, cwd=str(Path(__file__).resolve().parents[2]))
+    from distributed import Client
+
+    client = Client(addr, timeout=30, set_as_default=False)
+    try:
+        client.wait_for_workers(2, timeout=60)
+        yield {"address": addr, "client": client, "scheduler": sched, "workers": workers, "tmp": tmp}
+    finally:
+        client.close()
+        for p in (workers, sched):
+            _terminate(p)
+        for f in logs:
+            f.close()
+
+
+@pytest.fixture(scope="module")
+def dask_server(dask_cluster, tmp_path_factory, phantom_path):
+    tmp = tmp_path_factory.mktemp("rs-dask")
+    rs = start_render_server(tmp, [phantom_path], workers=2, extra_args=["--dask", dask_cluster["address"]],
+                             extra_env={"PERMWEB_DASK_CONNECT_TIMEOUT": "3"})
+    try:
+        yield rs
+    finally:
+        rs.stop()
+
+
+def _image(m):
+    assert m.type == MsgType.IMAGE, m.header
+    return np.load(io.BytesIO(m.payload))
+
+
+def test_spawned_cluster_holds_only_its_bricks_and_renders_the_local_image(dask_cluster, phantom_path):
+    from server.distributed import DaskRenderer
+    from server.volumes import load_volume
+
+    vol = load_volume(phantom_path)
+    dr = DaskRenderer(dask_cluster["client"], merge="cluster")
+    pl = dr.add_volume(vol)
+    p = params_from_json({"rx": 25, "ry": -40, "tf": "mri_head", "shading": True, "ert": 1.0}, vol.stats)
+    assert np.abs(dr.render(vol.name, p).image - render(vol, p).image).max() <= TOL
+    held = dr.resident()
+    assert len(held) == 2
+    for addr, h in held.items():  # each worker's own store: its one brick (half + ghost), not the volume
+        mine = [b for b in pl.bricks if b.holders == [addr]]
+        assert sum(h["bricks"].values()) == sum(b.nbytes_per_voxel_box for b in mine) * vol.data.itemsize
+        assert sum(h["bricks"].values()) < vol.data.nbytes
+    dr.drop_volume(vol.name)
+
+
+def test_frames_through_the_service_equal_the_local_render(dask_server, phantom_path):
+    from server.volumes import load_volume
+
+    vol = load_volume(phantom_path)
+    st = dask_server.status()
+    assert st["ready"] == 2 and st["dask"]["reachable"] and st["dask"]["workers"] == 2
+    name = Path(phantom_path).stem
+    for params in ({"rx": 30, "ry": -20, "rz": 75, "tf": "mri_head", "shading": True, "ert": 1.0},
+                   {"rx": 100, "ry": 45, "mode": "mip", "filter": "zoh"},
+                   {"rx": -60, "ry": 10, "classification": "post", "ert": 1.0, "sampling": 0.5}):
+        m = dask_server.render(name, params, fmt="npy")
+        ref = render(vol, params_from_json(params, vol.stats)).image
+        assert np.abs(_image(m) - ref).max() <= TOL, params
+        assert m.header["job"] == "frame" and m.header["dask_workers"] == 2 and m.header["bricks"] == 2
+    png = dask_server.render(name, {"rx": 10}, fmt="png", size=64)
+    assert png.type == MsgType.IMAGE and png.payload[:4] == b"\x89PNG"
+    bad = dask_server.render(name, {"filter": "cubic"})
+    assert bad.type == MsgType.ERROR and bad.header["field"] == "filter"
+
+
+def test_quality_auto_on_the_cluster(dask_server, phantom_path):
+    name = Path(phantom_path).stem
+    m = dask_server.call(MsgType.RENDER, {"volume": name, "params": {"rx": 20}, "format": "png",
+                                          "quality": {"budget_ms": 5000}}, timeout=300)
+    assert m.type == MsgType.IMAGE, m.header
+    assert m.header["calibrated"] is True and "setting" in m.header["quality"]
+
+
+def test_upload_is_bricked_and_scattered(dask_server, dask_cluster):
+    from renderer.phantoms import sphere
+    from server.storage import Storage
+    from renderer.volume import Volume
+
+    a = (sphere(30)[0] * 180).astype(np.uint8)
+    buf = io.BytesIO()
+    np.save(buf, a)
+    Storage(dask_server.data_root).save("up30", buf.getvalue())
+    added = dask_server.call(MsgType.ADD_VOLUME, {"name": "up30"})
+    assert added.type == MsgType.VOLUME_ADDED, added.header
+    p = {"rx": 40, "ry": 10, "ert": 1.0}
+    ref = render(Volume(a), params_from_json(p, Volume(a).stats)).image
+    assert np.abs(_image(dask_server.render("up30", p, fmt="npy")) - ref).max() <= TOL
+    held = wait_until(lambda: dask_server.status()["dask"].get("placements", {}).get("up30"), 10, "up30 placed")
+    assert held["bricks"] == 2 and len({h[0] for h in held["holders"]}) == 2  # one brick on each worker
+    assert dask_server.call(MsgType.DROP_VOLUME, {"name": "up30"}).type == MsgType.VOLUME_DROPPED
+
+
+def test_cluster_gone_answers_503_fast_then_the_next_frames_fail_the_same_way(dask_server, dask_cluster, phantom_path):
+    name = Path(phantom_path).stem
+    assert dask_server.render(name, {"rx": 5}).type == MsgType.IMAGE
+    _terminate(dask_cluster["workers"])
+    _terminate(dask_cluster["scheduler"])
+    for _ in range(2):
+        t0 = time.monotonic()
+        m = dask_server.render(name, {"rx": 7}, timeout=60)
+        assert m.type == MsgType.ERROR and m.header["code"] == "worker_crashed", m.header  # web tier: 503
+        assert "Dask cluster" in m.header["message"]
+        assert time.monotonic() - t0 < 15
+    st = wait_until(lambda: (s := dask_server.status())["ready"] == 0 and s, 10, "ready 0")
+    assert st["dask"]["reachable"] is False
+    assert dask_server.proc.poll() is None  # and the render server keeps serving
+
+
+def test_without_the_flag_dask_is_never_imported():
+    code = ("import sys; import server.render_server, server.scheduler, server.cli, web.main; "
+            "from server.config import Settings; from server.render_server import RenderServer; "
+            "RenderServer(Settings(workers=1)); "
+            "bad = [m for m in ('distributed', 'dask') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PERMWEB_")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_dask_flag_and_setting_are_one_field():
+    import argparse
+
+    from server.cli import add_server_options, settings_from_args
+
+    ap = argparse.ArgumentParser()
+    add_server_options(ap)
+    s = settings_from_args(ap.parse_args(["--dask", "tcp://10.0.0.5:8786", "--dask-replicas", "1"]))
+    assert (s.dask_scheduler, s.dask_replicas) == ("tcp://10.0.0.5:8786", 1)
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--dask-merge", "nowhere"])
+    with pytest.raises(ValueError, match="dask_scheduler"):
+        settings_from_args(ap.parse_args(["--dask", "10.0.0.5"]))
