@@ -137,6 +137,39 @@ def test_upload_is_bricked_and_scattered(dask_server, dask_cluster):
     assert dask_server.call(MsgType.DROP_VOLUME, {"name": "up30"}).type == MsgType.VOLUME_DROPPED
 
 
+def test_worker_lost_mid_frame_through_the_service_then_the_next_frame(dask_server, dask_cluster, phantom_path):
+    """SIGKILL one `dask worker` process while the service's frame runs on it: the frame is
+    recomputed (its bricks re-scattered from the render server's copy) or answered 503; the
+    next frame is an image equal to the local render."""
+    import signal
+    import threading
+
+    from server.testing import SLOW
+    from server.volumes import load_volume
+
+    vol = load_volume(phantom_path)
+    name = Path(phantom_path).stem
+    client = dask_cluster["client"]
+    pids = client.run(os.getpid)
+    out = {}
+    slow = {**SLOW, "sampling": 4.0}
+    th = threading.Thread(target=lambda: out.update(m=dask_server.render(name, slow, fmt="npy", timeout=120)))
+    th.start()
+    wait_until(lambda: any(client.processing().values()), 30, "brick tasks running", 0.002)
+    os.kill(pids[sorted(pids)[0]], signal.SIGKILL)
+    th.join(120)
+    m = out["m"]
+    if m.type == MsgType.IMAGE:
+        assert np.abs(_image(m) - render(vol, params_from_json(slow, vol.stats)).image).max() <= TOL
+        assert m.header["dask_attempts"] == 2
+    else:
+        assert m.header["code"] == "worker_crashed", m.header
+    client.wait_for_workers(2, timeout=30)  # the nanny restarted it
+    p = {"rx": 33, "ry": 12, "ert": 1.0}
+    nxt = wait_until(lambda: (r := dask_server.render(name, p, fmt="npy")).type == MsgType.IMAGE and r, 30, "an image")
+    assert np.abs(_image(nxt) - render(vol, params_from_json(p, vol.stats)).image).max() <= TOL
+
+
 def test_cluster_gone_answers_503_fast_then_the_next_frames_fail_the_same_way(dask_server, dask_cluster, phantom_path):
     name = Path(phantom_path).stem
     assert dask_server.render(name, {"rx": 5}).type == MsgType.IMAGE
