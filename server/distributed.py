@@ -332,7 +332,8 @@ class DaskRenderer:
             Stage("merge", "ran", merge_ms, f"k-d tree of {len(parts)} subframes, {merge} side")]
         info = {"bricks": len(parts), "workers": len(ws), "merge": merge, "frame_ms": (t1 - t0) * 1e3,
                 "bytes_to_client": to_client, "bytes_between_workers": between, "per_worker_ms": per_worker,
-                "spread": (max(busy) / min(busy)) if busy else 1.0, "parts_ms": [q.ms for q in parts]}
+                "spread": (max(busy) / min(busy)) if busy else 1.0, "parts_ms": [q.ms for q in parts],
+                "brick_workers": [q.worker for q in parts]}
         return RenderResult(image, stages, geom, owned, visited, all(q.grey for q in parts), params.ert, info)
 
     def _wait(self, futures: list, used: set[str]) -> None:

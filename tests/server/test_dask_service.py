@@ -67,6 +67,19 @@ def dask_server(dask_cluster, tmp_path_factory, phantom_path):
         rs.stop()
 
 
+@pytest.fixture(scope="module")
+def dask_web(dask_server, tmp_path_factory):
+    """The web tier (uvicorn, `permweb web`) in front of the --dask render server."""
+    from server.testing import start_web
+
+    web = start_web(tmp_path_factory.mktemp("web-dask"), dask_server.socket_path,
+                    extra_env={"PERMWEB_DATA_ROOT": str(dask_server.data_root)})
+    try:
+        yield web
+    finally:
+        web.stop()
+
+
 def _image(m):
     assert m.type == MsgType.IMAGE, m.header
     return np.load(io.BytesIO(m.payload))
@@ -108,6 +121,18 @@ def test_frames_through_the_service_equal_the_local_render(dask_server, phantom_
     assert png.type == MsgType.IMAGE and png.payload[:4] == b"\x89PNG"
     bad = dask_server.render(name, {"filter": "cubic"})
     assert bad.type == MsgType.ERROR and bad.header["field"] == "filter"
+
+
+def test_web_tier_in_front_of_the_cluster(dask_web, phantom_path):
+    import httpx
+
+    name = Path(phantom_path).stem
+    r = httpx.get(dask_web.url + "/api/v1/render", params={"volume": name, "rx": 10, "size": 64}, timeout=60)
+    assert r.status_code == 200 and r.content[:4] == b"\x89PNG", r.text
+    h = httpx.get(dask_web.url + "/health/render", timeout=10)
+    assert h.status_code == 200 and h.json()["status"] == "ready" and h.json()["dask"]["workers"] == 2
+    bad = httpx.get(dask_web.url + "/api/v1/render", params={"volume": name, "filter": "cubic"}, timeout=60)
+    assert bad.status_code == 422 and "filter" in bad.text
 
 
 def test_quality_auto_on_the_cluster(dask_server, phantom_path):
@@ -170,7 +195,10 @@ def test_worker_lost_mid_frame_through_the_service_then_the_next_frame(dask_serv
     assert np.abs(_image(nxt) - render(vol, params_from_json(p, vol.stats)).image).max() <= TOL
 
 
-def test_cluster_gone_answers_503_fast_then_the_next_frames_fail_the_same_way(dask_server, dask_cluster, phantom_path):
+def test_cluster_gone_answers_503_fast_then_the_next_frames_fail_the_same_way(dask_server, dask_web, dask_cluster,
+                                                                              phantom_path):
+    import httpx
+
     name = Path(phantom_path).stem
     assert dask_server.render(name, {"rx": 5}).type == MsgType.IMAGE
     _terminate(dask_cluster["workers"])
@@ -183,6 +211,9 @@ def test_cluster_gone_answers_503_fast_then_the_next_frames_fail_the_same_way(da
         assert time.monotonic() - t0 < 15
     st = wait_until(lambda: (s := dask_server.status())["ready"] == 0 and s, 10, "ready 0")
     assert st["dask"]["reachable"] is False
+    r = httpx.get(dask_web.url + "/api/v1/render", params={"volume": name, "rx": 9}, timeout=60)
+    assert r.status_code == 503 and "Dask cluster" in r.text, (r.status_code, r.text)
+    assert httpx.get(dask_web.url + "/health/render", timeout=10).json()["status"] == "starting"
     assert dask_server.proc.poll() is None  # and the render server keeps serving
 
 

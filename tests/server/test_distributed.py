@@ -80,14 +80,14 @@ def test_cluster_render_equals_local_render(client):
             assert np.abs(res.image - ref).max() <= TOL, (p, n, merge)
             pl = dr.placement("sl")
             # every brick ran on a worker that holds it (pinned), and both workers worked
-            holders = {b.index: set(b.holders) for b in pl.bricks}
-            assert set(res.info["per_worker_ms"]) <= workers
+            ran = res.info["brick_workers"]
+            assert all(w in b.holders for w, b in zip(ran, pl.bricks)), (ran, [b.holders for b in pl.bricks])
+            assert set(ran) == workers
             if merge == "client":
                 assert res.info["bytes_between_workers"] == 0
                 assert res.info["bytes_to_client"] > res.image.nbytes // 2
             else:
                 assert res.info["bytes_to_client"] == res.image.nbytes
-            assert all(holders[i] for i in holders)
     assert dr.stats["widened"] > 0  # the sampling-0.5 frame needed wider ghosts
     with pytest.raises(KeyError, match="was not added"):
         dr.render("nope", RenderParams())
@@ -102,7 +102,9 @@ def test_each_worker_holds_only_its_bricks(client):
     dr = DaskRenderer(client, replicas=0)
     pl = dr.add_volume(vol)
     p = RenderParams(20, 30, 10, ert=1.0)
-    assert np.abs(dr.render("long", p).image - render(vol, p).image).max() <= TOL
+    res = dr.render("long", p)
+    assert np.abs(res.image - render(vol, p).image).max() <= TOL
+    assert res.info["brick_workers"] == [b.holders[0] for b in pl.bricks]  # each brick where it lives
     held = dr.resident()
     assert len(held) == W
     nz, ny, nx = vol.shape
