@@ -98,18 +98,19 @@ def measure(vol: Volume, client, frames: int) -> list[dict]:
     return out
 
 
-def spread(vol: Volume, client, views: int) -> list[dict]:
-    """Slowest / fastest worker per view, placement fixed (P = 4, replicas 1): balancing off vs on."""
+def spread(vol: Volume, client, views: int, step: float) -> list[dict]:
+    """Slowest / fastest worker per view, placement fixed (P = 4, replicas 1): balancing off
+    vs on; the view turns ``step`` degrees (about x, and 2.5 x that about y) per frame."""
     from server.distributed import DaskRenderer
 
     out = []
     for balance in (False, True):
-        dr = DaskRenderer(client, replicas=1, balance=balance)
+        dr = DaskRenderer(client, replicas=1, balance=balance)  # the default is balance=False
         dr.add_volume(vol, bricks_count=4)
         base = RenderParams(tf="grey")
         dr.render(vol.name, base.with_(rx=0, ry=0, rz=0))  # warm
         for k in range(views):
-            v = (15.0 * k, 40.0 * k, 0.0)
+            v = (step * k, 2.5 * step * k, 0.0)
             res = dr.render(vol.name, base.with_(rx=v[0], ry=v[1], rz=v[2]))
             out.append({"balance": balance, "view": v, "spread": res.info["spread"], "wall_ms": res.info["frame_ms"]})
         dr.drop_volume(vol.name)
@@ -120,6 +121,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="128^3 and 256x256x128 instead")
+    ap.add_argument("--spread-only", action="store_true", help="only the spread per view (256^3 or --quick 128^3)")
     ns = ap.parse_args(argv)
     from dask import distributed
 
@@ -131,20 +133,25 @@ def main(argv=None) -> int:
     try:
         rows = []
         vols = list(volumes(ns.quick))
-        for vol in vols:
+        for vol in [] if ns.spread_only else vols:
             rows += measure(vol, client, ns.frames)
         base = {r["volume"]: r["wall_ms"] for r in rows if r["config"] == "fork"}
-        print(fmt_table(["volume", "config", "wall ms", "x fork", "slowest worker render ms", "client merge ms",
+        if rows:
+            print(fmt_table(["volume", "config", "wall ms", "x fork", "slowest worker render ms", "client merge ms",
                          "merge tasks ms", "rest ms", "bytes moved / frame", "scatter ms (once)", "max |diff| vs fork"],
                         [[r["volume"], r["config"], r["wall_ms"], r["wall_ms"] / base[r["volume"]], r["render_ms"],
                           r["merge_ms"], r["merge_tasks_ms"], r["rest_ms"], int(r["bytes"]),
                           r["scatter_ms"] if r["config"] != "fork" else "", r["max_diff"]] for r in rows], md=True))
-        sp = spread(vols[0], client, 6)
-        print(fmt_table(["balance", "view", "spread slowest/fastest", "wall ms"],
-                        [[r["balance"], r["view"], r["spread"], r["wall_ms"]] for r in sp], md=True))
-        for b in (False, True):
-            s = [r["spread"] for r in sp if r["balance"] is b]
-            print(f"balance={b}: spread median {median(s):.2f}, max {max(s):.2f}")
+        for step in (16.0, 2.0):  # views far apart; an interactive drag
+            sp = spread(vols[0], client, 8, step)
+            print(f"view step {step:g} deg")
+            print(fmt_table(["balance", "view", "spread slowest/fastest", "wall ms"],
+                            [[r["balance"], r["view"], r["spread"], r["wall_ms"]] for r in sp], md=True))
+            for b in (False, True):
+                s = [r["spread"] for r in sp if r["balance"] is b]
+                w = [r["wall_ms"] for r in sp if r["balance"] is b]
+                print(f"step {step:g}, balance={b}: spread median {median(s):.2f}, max {max(s):.2f}; "
+                      f"wall median {median(w):.0f} ms")
         print(describe_load())
     finally:
         client.close()

@@ -9,9 +9,10 @@ keeps the futures, so the bricks stay where they are.  Each worker wraps a brick
 classification, normals and octree of that brick only.
 
 A frame: the client plans the bricks (no voxel data), submits one task per brick pinned to
-a worker holding it (``workers=[addr], allow_other_workers=False``; with replicas, the less
-loaded of the two holders by the last frame's brick times - the work follows the view, the
-data stays), then either
+a worker holding it (``workers=[addr], allow_other_workers=False``: the primary holder, or
+with ``balance=True`` and replicas the less loaded of the two holders by the last frame's
+brick times - the work follows the view, the data stays; measured no better than the
+primary on 2 workers, docs/scaling.md, hence off by default), then either
 
 * ``merge="cluster"``: the k-d tree parallel product (renderer.bricks.kd_reduce) as a tree
   of merge tasks on the workers plus a finish task; the client receives one image; or
@@ -103,7 +104,7 @@ class DaskRenderer:
     replicas: int = 0  # extra copies of each brick (0 or 1)
     bricks_per_worker: int = 1
     merge: str = "cluster"
-    balance: bool = True
+    balance: bool = False  # with replicas: per frame, each brick to the less loaded holder
     min_sampling: float = 1.0  # the placement's ghost covers samplings >= this without re-scattering
     poll_s: float = 0.25
     timeout_s: float = 60.0

@@ -69,7 +69,7 @@ def test_cluster_render_equals_local_render(client):
     from server.distributed import DaskRenderer
 
     vol = _vol()
-    dr = DaskRenderer(client, replicas=1)
+    dr = DaskRenderer(client, replicas=1, balance=True)  # bricks on either holder, by the last frame's times
     dr.add_volume(vol)
     workers = set(client.scheduler_info()["workers"])
     for p, n in CASES:
