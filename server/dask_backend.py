@@ -77,6 +77,7 @@ class DaskSupervisor:
         self._client = None
         self._renderer = None
         self._placed: dict[str, str] = {}  # volume name -> the shm block placed (a re-upload is placed anew)
+        self._warmed: set[str] = set()  # dtypes the cluster's workers have warmed up for
         self.cluster: dict = {"scheduler": settings.dask_scheduler, "reachable": False, "workers": 0}
 
     # ---- the cluster --------------------------------------------------------------------
@@ -102,6 +103,7 @@ class DaskSupervisor:
                 self._renderer = DaskRenderer(c, replicas=self.settings.dask_replicas, merge=self.settings.dask_merge,
                                               timeout_s=self.settings.render_timeout)
                 self._placed.clear()
+                self._warmed = set()
                 log.info("connected to the Dask scheduler %s: %d workers", self.settings.dask_scheduler,
                          len(c.nthreads()))
             return self._renderer
@@ -129,6 +131,11 @@ class DaskSupervisor:
         sv = self.store[name]
         with self._lock:
             if self._placed.get(name) != sv.shm.name:
+                if sv.dtype not in self._warmed:  # like a forked worker: kernels ready before the first frame
+                    ms = dr.warm_up([sv.dtype])
+                    self._warmed.add(sv.dtype)
+                    log.info("Dask workers warmed up for %s: %s ms", sv.dtype,
+                             ", ".join(f"{v:.0f}" for v in ms.values()))
                 t0 = time.perf_counter()
                 pl = dr.add_volume(sv.volume())
                 self._placed[name] = sv.shm.name

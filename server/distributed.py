@@ -131,6 +131,11 @@ class DaskRenderer:
             raise ClusterUnavailable("the Dask cluster has no workers")
         return ws
 
+    def warm_up(self, dtypes) -> dict[str, float]:
+        """server.dask_tasks.warm_up on every worker (ms each): the kernels for these dtypes
+        loaded from numba's cache, or compiled once, before a frame waits for them."""
+        return self.client.run(dask_tasks.warm_up, [np.dtype(d).str for d in dtypes])
+
     # ---- placement ----------------------------------------------------------------------
 
     def add_volume(self, volume: Volume, bricks_count: int | None = None, params: RenderParams | None = None) -> Placement:

@@ -47,6 +47,9 @@ def dask_cluster(tmp_path_factory):
     client = Client(addr, timeout=30, set_as_default=False)
     try:
         client.wait_for_workers(2, timeout=60)
+        from server import dask_tasks
+
+        client.run(dask_tasks.warm_up, ["|u1", "<f4"])  # the render server does the same for its volumes
         yield {"address": addr, "client": client, "scheduler": sched, "workers": workers, "tmp": tmp}
     finally:
         client.close()

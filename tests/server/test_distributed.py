@@ -41,6 +41,9 @@ def client():
         cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                            dashboard_address=None, silence_logs=50, memory_limit=MEMORY_LIMIT)
         c = distributed.Client(cluster)
+        from server import dask_tasks
+
+        c.run(dask_tasks.warm_up, ["|u1"])  # kernels loaded (or compiled) before the first timed-out frame could wait
         yield c
         c.close()
         cluster.close()
