@@ -51,6 +51,8 @@ def window(brick: np.ndarray, meta: dict) -> WindowVolume:
     key = (meta["token"], int(meta["index"]), int(meta["generation"]))
     win = _WINDOWS.get(key)
     if win is None or win.data.a is not brick:
+        for k in [k for k in _WINDOWS if k[:2] == key[:2] and k != key]:  # a widened brick's older box
+            del _WINDOWS[k]
         win = _WINDOWS[key] = WindowVolume(brick, meta["start"], meta["shape"], meta["stats"], meta["spacing"],
                                            meta["name"], meta["modality"])
     return win

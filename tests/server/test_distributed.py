@@ -108,6 +108,11 @@ def test_each_worker_holds_only_its_bricks(client):
     res = dr.render("long", p)
     assert np.abs(res.image - render(vol, p).image).max() <= TOL
     assert res.info["brick_workers"] == [b.holders[0] for b in pl.bricks]  # each brick where it lives
+    # the worker keeps its brick's derived data (normals, octree): the same scene again reuses them
+    shaded = p.with_(shading=True)
+    assert {s.name: s.status for s in dr.render("long", shaded).stages}["gradient"] == "ran"
+    stages = {s.name: s.status for s in dr.render("long", shaded).stages}
+    assert stages["gradient"] == "cached" and stages["octree"] == "cached", stages
     held = dr.resident()
     assert len(held) == W
     nz, ny, nx = vol.shape
