@@ -1,6 +1,6 @@
 """The render server on a Dask cluster of spawned `dask scheduler` + `dask worker` processes
 (`python -m server --dask tcp://...`): images equal the local render, quality=auto,
-uploads bricked and scattered, STATUS / health, 503 when the cluster is gone; and without
+uploads bricked and scattered, STATUS / health, 503 when the cluster is gone and images again when it is back; and without
 the flag Dask is never imported."""
 
 from __future__ import annotations
@@ -32,16 +32,24 @@ def dask_cluster(tmp_path_factory):
     require(importable("dask.distributed") and shutil.which("dask", path=os.path.dirname(sys.executable)) is not None,
             "Dask distributed (the `dask` command)", ".venv/bin/pip install -e '.[dist]'")
     tmp = tmp_path_factory.mktemp("dask")
-    dask = os.path.join(os.path.dirname(sys.executable), "dask")
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
-    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
-    logs = [open(tmp / n, "wb") for n in ("scheduler.log", "worker.log")]
-    sched = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                             stdout=logs[0], stderr=subprocess.STDOUT, env=env)
-    workers = subprocess.Popen([dask, "worker", addr, "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
-                                "--host", "127.0.0.1", "--memory-limit", "0"], stdout=logs[1], stderr=subprocess.STDOUT,
-                               env=env, cwd=str(Path(__file__).resolve().parents[2]))
+    procs = {"address": addr, "tmp": tmp, "logs": []}
+
+    def spawn() -> None:
+        """(Re)start the scheduler on ``addr`` and its two workers (the same commands as the README's)."""
+        dask = os.path.join(os.path.dirname(sys.executable), "dask")
+        env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+        logs = [open(tmp / n, "ab") for n in ("scheduler.log", "worker.log")]
+        procs["logs"] += logs
+        procs["scheduler"] = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                               "--no-dashboard"], stdout=logs[0], stderr=subprocess.STDOUT, env=env)
+        procs["workers"] = subprocess.Popen([dask, "worker", addr, "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
+                                             "--host", "127.0.0.1", "--memory-limit", "0"], stdout=logs[1],
+                                            stderr=subprocess.STDOUT, env=env, cwd=str(Path(__file__).resolve().parents[2]))
+
+    spawn()
+    procs["spawn"] = spawn
     from distributed import Client
 
     client = Client(addr, timeout=30, set_as_default=False)
@@ -50,12 +58,12 @@ def dask_cluster(tmp_path_factory):
         from server import dask_tasks
 
         client.run(dask_tasks.warm_up, ["|u1", "<f4"])  # the render server does the same for its volumes
-        yield {"address": addr, "client": client, "scheduler": sched, "workers": workers, "tmp": tmp}
+        yield {**procs, "client": client, "procs": procs}
     finally:
         client.close()
-        for p in (workers, sched):
-            _terminate(p)
-        for f in logs:
+        for k in ("workers", "scheduler"):
+            _terminate(procs[k])
+        for f in procs["logs"]:
             f.close()
 
 
@@ -198,14 +206,14 @@ def test_worker_lost_mid_frame_through_the_service_then_the_next_frame(dask_serv
     assert np.abs(_image(nxt) - render(vol, params_from_json(p, vol.stats)).image).max() <= TOL
 
 
-def test_cluster_gone_answers_503_fast_then_the_next_frames_fail_the_same_way(dask_server, dask_web, dask_cluster,
+def test_cluster_gone_answers_503_fast_then_it_comes_back(dask_server, dask_web, dask_cluster,
                                                                               phantom_path):
     import httpx
 
     name = Path(phantom_path).stem
     assert dask_server.render(name, {"rx": 5}).type == MsgType.IMAGE
-    _terminate(dask_cluster["workers"])
-    _terminate(dask_cluster["scheduler"])
+    _terminate(dask_cluster["procs"]["workers"])
+    _terminate(dask_cluster["procs"]["scheduler"])
     for _ in range(2):
         t0 = time.monotonic()
         m = dask_server.render(name, {"rx": 7}, timeout=60)
@@ -217,6 +225,16 @@ def test_cluster_gone_answers_503_fast_then_the_next_frames_fail_the_same_way(da
     r = httpx.get(dask_web.url + "/api/v1/render", params={"volume": name, "rx": 9}, timeout=60)
     assert r.status_code == 503 and "Dask cluster" in r.text, (r.status_code, r.text)
     assert httpx.get(dask_web.url + "/health/render", timeout=10).json()["status"] == "starting"
+    # the cluster comes back (new, empty workers): the bricks are scattered again and frames succeed
+    dask_cluster["procs"]["spawn"]()
+    from server.volumes import load_volume
+
+    vol = load_volume(phantom_path)
+    p = {"rx": 21, "ry": 8, "ert": 1.0}
+    m = wait_until(lambda: (r := dask_server.render(name, p, fmt="npy")).type == MsgType.IMAGE and r, 90,
+                   "an image from the restarted cluster", 0.5)
+    assert np.abs(_image(m) - render(vol, params_from_json(p, vol.stats)).image).max() <= TOL
+    assert wait_until(lambda: dask_server.status()["ready"] == 2, 10, "ready again")
     assert dask_server.proc.poll() is None  # and the render server keeps serving
 
 
