@@ -78,7 +78,8 @@ class Brick:
     generation: int = 0
 
     @property
-    def nbytes_per_voxel_box(self) -> int:
+    def box_voxels(self) -> int:
+        """Voxels of the resident box (x its itemsize: the bytes its holder keeps)."""
         return int(np.prod(np.subtract(self.stop, self.start)))
 
 
@@ -270,7 +271,7 @@ class DaskRenderer:
         first to the holder with the least work so far (the last frame's brick times)."""
         load: dict[str, float] = {}
         out: list[tuple[str, object] | None] = [None] * len(pl.bricks)
-        order = sorted(pl.bricks, key=lambda b: -pl.last_ms.get(b.index, b.nbytes_per_voxel_box * 1e-5))
+        order = sorted(pl.bricks, key=lambda b: -pl.last_ms.get(b.index, b.box_voxels * 1e-5))
         for b in order:
             cands = [(a, f) for a, f in zip(b.holders, b.futures) if a in alive and f is not None]
             if not cands:
@@ -278,7 +279,7 @@ class DaskRenderer:
             if not self.balance:
                 cands = cands[:1]
             a, f = min(cands, key=lambda c: load.get(c[0], 0.0))
-            load[a] = load.get(a, 0.0) + pl.last_ms.get(b.index, b.nbytes_per_voxel_box * 1e-5)
+            load[a] = load.get(a, 0.0) + pl.last_ms.get(b.index, b.box_voxels * 1e-5)
             out[b.index] = (a, f)
         return out  # type: ignore[return-value]
 

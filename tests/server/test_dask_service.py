@@ -109,7 +109,7 @@ def test_spawned_cluster_holds_only_its_bricks_and_renders_the_local_image(dask_
     assert len(held) == 2
     for addr, h in held.items():  # each worker's own store: its one brick (half + ghost), not the volume
         mine = [b for b in pl.bricks if b.holders == [addr]]
-        assert sum(h["bricks"].values()) == sum(b.nbytes_per_voxel_box for b in mine) * vol.data.itemsize
+        assert sum(h["bricks"].values()) == sum(b.box_voxels for b in mine) * vol.data.itemsize
         assert sum(h["bricks"].values()) < vol.data.nbytes
     dr.drop_volume(vol.name)
 

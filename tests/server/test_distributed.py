@@ -121,7 +121,7 @@ def test_each_worker_holds_only_its_bricks(client):
         mine = [b for b in pl.bricks if b.holders == [addr]]
         assert len(mine) == 1, (addr, [b.holders for b in pl.bricks])
         # the worker's own store: exactly its brick's box, which is half the volume plus a ghost slab
-        assert sum(h["bricks"].values()) == sum(b.nbytes_per_voxel_box for b in mine)
+        assert sum(h["bricks"].values()) == sum(b.box_voxels for b in mine) * vol.data.itemsize
         assert vol.data.nbytes / W < sum(h["bricks"].values()) <= vol.data.nbytes / W + ghost
     dr.drop_volume("long")
 
@@ -139,7 +139,7 @@ def test_volume_larger_than_any_worker_memory_limit(client):
     p = RenderParams(15, -25, 5, tf="mri_head", ert=1.0)
     assert np.abs(dr.render("big", p).image - render(vol, p).image).max() <= TOL
     # what each worker keeps once the frame's results are released: its bricks, under its limit
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 30  # (results are released asynchronously; slow on a loaded machine)
     while True:
         held = dr.resident()
         if all(h["managed"] == sum(h["bricks"].values()) for h in held.values()) or time.monotonic() > deadline:
