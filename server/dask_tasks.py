@@ -134,14 +134,15 @@ def forget(token: str) -> int:
 
 def held(prefix: str = "permweb-brick-", dask_worker=None) -> dict:
     """This worker's own accounting of the bricks it holds (run with ``client.run``):
-    ``{key: nbytes}`` of the data in its store whose key starts with ``prefix``, the
-    worker's total managed bytes, its memory_limit and the bytes of its window caches."""
-    out = {}
+    ``{key: nbytes}`` of the data in its store whose key starts with ``prefix``, the same of
+    every other key it holds (``others``), the worker's total managed bytes, its memory_limit and the bytes of its window caches."""
+    out, others = {}, {}
     for k in list(dask_worker.data.keys()):
         if isinstance(k, str) and k.startswith(prefix):
-            v = dask_worker.data[k]
-            out[k] = int(getattr(v, "nbytes", 0))
-    return {"bricks": out, "managed": int(dask_worker.state.nbytes),
+            out[k] = int(getattr(dask_worker.data[k], "nbytes", 0))
+        else:
+            others[str(k)] = int(dask_worker.state.tasks[k].nbytes or 0) if k in dask_worker.state.tasks else -1
+    return {"bricks": out, "others": others, "managed": int(dask_worker.state.nbytes),
             "memory_limit": dask_worker.memory_manager.memory_limit,
             "cache_bytes": int(sum(w.cache.nbytes for w in _WINDOWS.values()))}
 
