@@ -47,7 +47,13 @@ _TMP_PREFIX = ".upload-"
 _CHUNK = 1 << 20
 #: The metadata file of a stored volume directory (hidden: not a name, skipped by the readers).
 META = ".permweb.json"
-_META_MAX = 64 << 10
+#: Files one stored volume may hold (a DICOM series is one file per slice), and the longest
+#: client file name kept in its metadata (characters).
+MAX_FILES = 10_000
+CLIENT_NAME_MAX = 255
+#: Largest metadata file read back: per file its stored name (<= 64) and client name, each
+#: character at most 12 bytes as JSON (a \\uXXXX surrogate pair), plus the options.
+_META_MAX = (64 << 10) + MAX_FILES * (64 + 12 * CLIENT_NAME_MAX + 16)
 KINDS = ("file", "header", "series")
 #: Read options a stored volume may carry (passed to server.readers.read_volume).
 READ_OPTIONS = ("raw_shape", "raw_dtype", "raw_spacing", "modality")

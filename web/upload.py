@@ -32,7 +32,7 @@ from server import storage as st
 
 MAX_FIELDS = 32
 MAX_FIELD_BYTES = 64 << 10
-MAX_FILES = 10_000
+MAX_FILES = st.MAX_FILES
 #: a body whose Content-Length exceeds the limit by more than this is refused unread
 MULTIPART_SLACK = 2 << 20
 #: bytes read and thrown away after a 413 so the client gets the answer, not a reset
@@ -244,7 +244,7 @@ def classify(upload: Upload, staging: st.Staging) -> dict:
     files = upload.files
     if not files:
         raise UploadError(422, "the upload holds no file (send it in a 'file' part)", "file")
-    names = {f.stored_name: f.client_name for f in files}
+    names = {f.stored_name: f.client_name[: st.CLIENT_NAME_MAX] for f in files}
     if len(files) == 1:
         only = files[0].stored_name
         kind = "series" if sniff(staging.dir / only) == "dicom_file" else "file"

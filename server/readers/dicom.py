@@ -11,6 +11,11 @@ from renderer.volume import Volume
 from .common import DEFAULT_MAX_VOXELS, VolumeError, check_max_voxels, check_voxels, make_volume
 
 
+#: Smallest slice (rows and columns) a series may have: a series of thousands of 1 x 1 or
+#: 2 x 2 "images" is not a scan, and costs a header parse per file to find out.
+MIN_SLICE_SIDE = 4
+
+
 def _dicom_modality(tag: str | None) -> str:
     t = (tag or "").strip().upper()
     if not t:
@@ -75,6 +80,11 @@ def read_dicom_series(path: str | Path, *, max_voxels: int = DEFAULT_MAX_VOXELS,
             raise VolumeError(f"{dl}: {f.name} is not a DICOM file; the directory must hold one DICOM series and nothing else") from None
         except Exception as e:
             raise VolumeError(f"{dl}: {f.name} is not a readable DICOM file (truncated?): {e}") from None
+        if not heads:  # refused at the first file, not after reading thousands of tiny ones
+            r, c = int(ds.get("Rows", 0) or 0), int(ds.get("Columns", 0) or 0)
+            if 0 < min(r, c) < MIN_SLICE_SIDE:
+                raise VolumeError(f"{dl}: {f.name} is an image of {r} x {c} pixels; the slices of a volume must be at "
+                                  f"least {MIN_SLICE_SIDE} x {MIN_SLICE_SIDE}")
         heads.append((f, ds))
 
     series: dict[str, list[str]] = {}

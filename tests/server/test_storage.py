@@ -239,3 +239,15 @@ def test_check_read_options():
                 {"modality": "x" * 40}, {"path": "/etc"}):
         with pytest.raises(StorageError):
             check_read_options(bad)
+
+
+def test_metadata_of_the_largest_upload_fits_the_read_bound():
+    """The metadata of MAX_FILES files with the longest names (client names of astral-plane
+    characters, 12 bytes each as JSON) is within the size the store reads back."""
+    import json
+
+    from server import storage as st
+
+    names = {f"p{i:05d}".ljust(64, "x"): "\U0001d538" * st.CLIENT_NAME_MAX for i in range(st.MAX_FILES)}
+    meta = {"kind": "series", "main": None, "files": names, "modality": "CT", "spacing": [1.0, 1.0, 1.0]}
+    assert len(json.dumps(meta, allow_nan=False)) <= st._META_MAX

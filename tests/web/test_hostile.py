@@ -18,7 +18,8 @@ from tests.conftest import importable, require
 
 #: Cases per operation and generation mode (valid / invalid input): > 1000 cases in all.
 CASES_PER_OPERATION = 100
-ENV = {"PERMWEB_MAX_UPLOAD_BYTES": "200000", "PERMWEB_MAX_VOXELS": "40000", "PERMWEB_CALIBRATION_FRAMES": "1",
+# (uploads up to 8 MB: the 5000-file DICOM series is ~4.6 MB of multipart)
+ENV = {"PERMWEB_MAX_UPLOAD_BYTES": "8000000", "PERMWEB_MAX_VOXELS": "40000", "PERMWEB_CALIBRATION_FRAMES": "1",
        "PERMWEB_CALIBRATION_ANGLES": "1", "PERMWEB_MAX_SIZE": "256"}
 
 
@@ -123,7 +124,10 @@ def test_nan_inf_and_huge_numbers_get_a_422_naming_the_field(hostile_stack, fiel
     assert httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 32}, timeout=60).status_code == 200
 
 
-def _nii_gz(shape, dtype="int16", trailing: int = 0, cut: int = 0) -> bytes:
+def _nii_gz(shape, dtype="uint8", trailing: int = 0, cut: int = 0) -> bytes:
+    """A gzipped NIfTI header declaring ``shape``, optionally padded or cut.  uint8: a dtype
+    whose kernels earlier tests have compiled into numba's cache (a new one makes every
+    worker compile each kernel path, minutes on a loaded machine)."""
     import gzip
     import io
 
@@ -155,10 +159,35 @@ def test_bombs_and_truncated_files_get_a_4xx_and_the_volumes_stay(hostile_stack)
     # declared voxels (8 kB), so it is just a valid volume with trailing bytes
     r = httpx.post(web.url + "/api/v1/volumes", files=[("name", (None, "bomb_zeros")),
                    ("file", ("z.nii.gz", _nii_gz((16, 16, 16), trailing=150_000_000)))], timeout=120)
-    assert r.status_code == 201 and r.json()["volume"]["nbytes"] == 16**3 * 2, r.text[:300]
+    assert r.status_code == 201 and r.json()["volume"]["nbytes"] == 16**3, r.text[:300]
     assert httpx.delete(web.url + "/api/v1/volumes/bomb_zeros", timeout=60).status_code == 204
     r = httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 4096}, timeout=60)
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "size"
     assert [v["name"] for v in httpx.get(web.url + "/api/v1/volumes", timeout=30).json()["volumes"]] == before
-    # (int16 was a new dtype for these workers: each warmed its kernels up for it, minutes with a stale numba cache)
-    assert httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 32}, timeout=900).status_code == 200
+    r = httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 32}, timeout=900)
+    assert r.status_code == 200, (r.status_code, r.headers, r.text[:300])
+
+
+def test_a_series_of_5000_tiny_dicom_files_gets_a_4xx_and_serving_goes_on(hostile_stack, tmp_path):
+    """5000 files of 2 x 2 pixels (one series): refused with a message naming the size and the
+    minimum, after the first file's header; the volumes stay and renders go on."""
+    import numpy as np
+
+    from server.readers.dicom import MIN_SLICE_SIDE
+    from tests.server.readers.test_dicom import write_slice
+
+    rs, web = hostile_stack
+    before = [v["name"] for v in httpx.get(web.url + "/api/v1/volumes", timeout=30).json()["volumes"]]
+    files = []
+    for k in range(5000):  # pydicom for a few distinct slices; the rest are copies of their bytes
+        if k < 4:
+            write_slice(tmp_path / f"{k}.dcm", np.full((2, 2), k, np.uint16), ipp=(0.0, 0.0, float(k)),
+                        iop=(1, 0, 0, 0, 1, 0), series_uid="1.2.3.5000")
+        files.append(("file", (f"IM{k:05d}.dcm", (tmp_path / f"{k % 4}.dcm").read_bytes())))
+    r = httpx.post(web.url + "/api/v1/volumes", files=[("name", (None, "tiny5000"))] + files, timeout=300)
+    assert 400 <= r.status_code < 500, (r.status_code, r.text[:300])
+    msg = r.json().get("message") or r.json().get("detail")
+    assert isinstance(msg, str) and "2 x 2 pixels" in msg and f"at least {MIN_SLICE_SIDE} x {MIN_SLICE_SIDE}" in msg, msg
+    _clean(r, (str(rs.data_root), "/work/", "site-packages"))
+    assert [v["name"] for v in httpx.get(web.url + "/api/v1/volumes", timeout=30).json()["volumes"]] == before
+    assert httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 32}, timeout=300).status_code == 200

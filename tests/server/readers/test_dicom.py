@@ -239,3 +239,15 @@ def test_dicom_truncated_pixel_data(tmp_path):
     f.write_bytes(f.read_bytes()[:-20])
     with pytest.raises(VolumeError, match=rf"short: {f.name}: cannot decode pixel data.*less than expected"):
         read_volume(d)
+
+
+def test_dicom_series_of_tiny_images_is_refused_at_the_first_file(tmp_path):
+    from server.readers.dicom import MIN_SLICE_SIDE
+
+    for k in range(3):
+        write_slice(tmp_path / f"IM{k}.dcm", np.zeros((2, 2), np.uint16), ipp=(0.0, 0.0, k), iop=(1, 0, 0, 0, 1, 0),
+                    series_uid="1.2.3")
+    with pytest.raises(VolumeError, match=f"IM0.dcm is an image of 2 x 2 pixels.*at least {MIN_SLICE_SIDE} x"):
+        read_volume(tmp_path)
+    make_series(tmp_path / "ok", shape=(MIN_SLICE_SIDE, MIN_SLICE_SIDE))  # the smallest allowed still reads
+    assert read_volume(tmp_path / "ok").data.shape[1:] == (MIN_SLICE_SIDE, MIN_SLICE_SIDE)
