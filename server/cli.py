@@ -9,11 +9,10 @@ import sys
 
 #: Flags (argparse dest) that map one-to-one onto Settings fields.
 SETTINGS_FLAGS = ("volumes", "workers", "socket", "render_tcp", "queue_length", "numba_threads", "host", "port", "split",
-                  "data_root", "dask_scheduler", "dask_replicas", "dask_merge", "worker_nice")
+                  "data_root", "dask_scheduler", "dask_replicas", "dask_merge")
 
 #: Flags written from their Settings field (type, choices, help): dest -> flag.
-FIELD_FLAGS = {"dask_scheduler": "--dask", "dask_replicas": "--dask-replicas", "dask_merge": "--dask-merge",
-               "worker_nice": "--worker-nice"}
+FIELD_FLAGS = {"dask_scheduler": "--dask", "dask_replicas": "--dask-replicas", "dask_merge": "--dask-merge"}
 
 
 def _field_flag(ap: argparse.ArgumentParser, dest: str, flag: str) -> None:

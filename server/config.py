@@ -15,7 +15,6 @@ docker-compose services and the tests agree on names and defaults:
   PERMWEB_RENDER_TIMEOUT  seconds a worker may take for one job before it is killed
   PERMWEB_CLIENT_TIMEOUT  seconds the web tier waits for the render server's answer
   PERMWEB_NUMBA_THREADS   numba threads per job; 0 = adaptive (cores // busy workers)
-  PERMWEB_WORKER_NICE     niceness added to each render worker (5; 0 = same priority as the tiers)
   PERMWEB_RETRY_AFTER     minimum Retry-After seconds on 503
   PERMWEB_SPLIT           frames (default) | auto: cut a lone request into bricks across
                           the idle workers (see server/scheduler.py)
@@ -83,9 +82,6 @@ class Settings(BaseSettings):
     render_timeout: float = Field(60.0, gt=0)
     client_timeout: float = Field(120.0, gt=0)
     numba_threads: int = Field(0, ge=0, le=256)
-    worker_nice: int = Field(5, ge=0, le=19, description="niceness added to each forked render worker, so the "
-                             "web tier and the render server's dispatch get a core at once under full load "
-                             "(fast 503s, low overhead); 0 = same priority")
     retry_after: int = Field(1, ge=1, le=3600)
     warmup: bool = True
     split: Literal["frames", "auto"] = "frames"

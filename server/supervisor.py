@@ -99,9 +99,6 @@ class Supervisor:
         if pid == 0:  # the child: never returns
             parent_sock.close()
             after_fork({child_sock.fileno()})
-            if self.settings.worker_nice:
-                # renders yield to the event loops that admit, queue and answer requests
-                os.nice(self.settings.worker_nice)
             worker.run(child_sock, self.store.volumes, threads, self.settings.warmup, bricks=self.settings.split != "frames")
         child_sock.close()
         reader, writer = await asyncio.open_unix_connection(sock=parent_sock, limit=1 << 20)

@@ -101,19 +101,6 @@ def test_failed_render_in_a_worker_keeps_the_worker(rs):
     assert rs.render("ball32", {}, fmt="npy").type == MsgType.IMAGE
 
 
-def _nice(pid: int) -> int:
-    """Niceness of a process from /proc/<pid>/stat (field 19; the name in field 2 may hold spaces)."""
-    with open(f"/proc/{pid}/stat") as f:
-        return int(f.read().rsplit(")", 1)[1].split()[16])
-
-
-def test_workers_run_at_lower_priority_than_the_render_server(rs):
-    """Renders yield the CPU to the event loops that admit and answer (PERMWEB_WORKER_NICE, 5)."""
-    st = rs.wait_ready()
-    for w in st["workers"]:
-        assert _nice(w["pid"]) == min(19, _nice(st["pid"]) + 5)
-
-
 def test_full_queue_answers_busy_at_once(rs):
     rs.wait_ready()
     params = {**SLOW, "sampling": 2.0}
