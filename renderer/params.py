@@ -50,6 +50,10 @@ PARAM_RANGES = {
     "octree_threshold": (0.0, 255.0, False),
     "zoom": (0.25, 16.0, False),
 }
+#: The sampling of the viewer's draft frames (web/stream.py's draft rule should read it from
+#: here): the coarsest sampling the service renders often, so a Dask placement's ghost
+#: layer is cut to cover it (server.distributed.MIN_SAMPLING) and drafts never re-scatter.
+DRAFT_SAMPLING = 0.5
 #: How an error message names a field whose bare name says too little.
 _MESSAGE_NAMES = {"ert": "ert (early ray termination opacity)"}
 

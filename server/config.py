@@ -68,6 +68,13 @@ def default_data_root() -> str:
     return os.path.join(cache, "permweb", "volumes")
 
 
+#: Where a Dask frame's subframes are merged (server/distributed.py): ``client`` (gathered
+#: and merged by the render server) or ``cluster`` (the k-d tree as merge tasks on the
+#: workers).  The default, ``client``, is the faster one up to 256³ (docs/scaling.md).
+DASK_MERGES = ("client", "cluster")
+DASK_MERGE = "client"
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PERMWEB_", extra="ignore")
 
@@ -95,7 +102,7 @@ class Settings(BaseSettings):
     dask_scheduler: str | None = Field(None, description="Dask scheduler address (tcp://HOST:8786): render frames "
                                        "on that cluster instead of forked local workers")
     dask_replicas: int = Field(0, ge=0, le=1, description="extra copy of each brick on another Dask worker (0 or 1)")
-    dask_merge: Literal["cluster", "client"] = Field("client", description="where the bricks' subframes are merged")
+    dask_merge: Literal[DASK_MERGES] = Field(DASK_MERGE, description="where the bricks' subframes are merged")
     dask_connect_timeout: float = Field(3.0, gt=0, description="seconds to reach the Dask scheduler")
 
     @field_validator("volumes", mode="before")

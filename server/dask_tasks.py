@@ -156,12 +156,15 @@ def incoming_bytes(dask_worker=None) -> int:
 
 
 def _subframe_bytes(sub) -> int:
-    return 0 if sub is None else int(sub.acc.nbytes + sub.zfirst.nbytes) + 64
+    return 0 if sub is None else int(sub.acc.nbytes + sub.zfirst.nbytes)
 
 
 def nbytes(x) -> int:
-    """Bytes of a Part / Merged as they cross the network (subframe arrays + a record)."""
-    return _subframe_bytes(x.subframe) + 256 * (len(x.parts) if isinstance(x, Merged) else 1)
+    """Dask's size estimate of a Part / Merged: the bytes of its subframe's arrays (acc, zfirst).
+    An estimate, used only for the workers' memory accounting and transfer logs: the few
+    hundred bytes of pickled records are not counted (the bytes a frame really sends to the
+    client are measured: server.distributed.serialized_bytes)."""
+    return _subframe_bytes(x.subframe)
 
 
 def _register_sizeof() -> None:

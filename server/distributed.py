@@ -34,6 +34,7 @@ or an unreachable scheduler: :class:`ClusterUnavailable` (the service answers 50
 
 from __future__ import annotations
 
+import collections
 import itertools
 import logging
 import threading
@@ -44,20 +45,37 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from renderer import bricks
-from renderer.params import kernel_mode
+from renderer.params import DRAFT_SAMPLING, kernel_mode
 from renderer.pipeline import RenderParams, RenderResult, Stage
 from renderer.view import make_geometry
 from renderer.volume import Volume
 from renderer.window import resident_box
 
 from . import dask_tasks
+from .config import DASK_MERGE, DASK_MERGES
 
 log = logging.getLogger("permweb.distributed")
 
-MERGES = ("cluster", "client")
+MERGES = DASK_MERGES  # where a frame's subframes are merged (server/config.py holds both)
+
+#: The placement's ghost covers every sampling >= this without re-scattering: the viewer's
+#: draft sampling (renderer.params.DRAFT_SAMPLING, 0.5), so drafts never widen a brick; a
+#: coarser frame (down to the registry's 0.25) widens the bricks it needs once.  (The
+#: registry's minimum would cover everything but doubles the ghost again: 2 x 7 + 4 voxels
+#: per side at 0.5, 4 x 7 + 4 at 0.25, renderer.window.resident_box.)
+MIN_SAMPLING = DRAFT_SAMPLING
 
 #: Exceptions a brick task raises for a bad request (passed to the caller, never retried).
 RENDER_ERRORS = (ValueError, TypeError, IndexError, KeyError)
+
+
+def serialized_bytes(x) -> int:
+    """Bytes of ``x`` as Dask serializes it for the wire (distributed.protocol: pickle
+    protocol 5 header plus out-of-band buffers, before any comm compression) - what the
+    client received for it, measured rather than estimated."""
+    from distributed.protocol import serialize_bytelist
+
+    return int(sum(memoryview(f).nbytes for f in serialize_bytelist(x)))
 
 
 class ClusterUnavailable(RuntimeError):
@@ -104,9 +122,9 @@ class DaskRenderer:
     client: object  # dask.distributed.Client (synchronous)
     replicas: int = 0  # extra copies of each brick (0 or 1)
     bricks_per_worker: int = 1
-    merge: str = "cluster"
+    merge: str = DASK_MERGE
     balance: bool = False  # with replicas: per frame, each brick to the less loaded holder
-    min_sampling: float = 1.0  # the placement's ghost covers samplings >= this without re-scattering
+    min_sampling: float = MIN_SAMPLING  # the placement's ghost covers samplings >= this without re-scattering
     poll_s: float = 0.25
     timeout_s: float = 60.0
 
@@ -117,6 +135,53 @@ class DaskRenderer:
         self._lock = threading.RLock()
         self._frames = itertools.count()
         self.stats = {"rescattered": 0, "retried": 0, "widened": 0}
+        # Deferred releases: a frame running outside the lock still uses the brick futures it
+        # was planned with, so futures (and placements) replaced meanwhile are released only
+        # once every frame that started before the replacement has finished.
+        self._epoch = 0  # bumped at each retirement
+        self._active: collections.Counter = collections.Counter()  # start epoch -> frames in flight
+        self._retired: list[tuple[int, object]] = []  # (epoch retired at, release callable)
+
+    @classmethod
+    def from_settings(cls, client, settings, **overrides) -> "DaskRenderer":
+        """The renderer the service uses: its Dask fields from ``settings`` (server.config.Settings)."""
+        return cls(client, replicas=settings.dask_replicas, merge=settings.dask_merge,
+                   timeout_s=settings.render_timeout, **overrides)
+
+    # ---- deferred release ---------------------------------------------------------------
+
+    def _retire(self, release) -> None:
+        """Call ``release`` (under the lock) once no frame that might use what it frees runs."""
+        with self._lock:
+            self._retired.append((self._epoch, release))
+            self._epoch += 1
+            self._sweep()
+
+    def _sweep(self) -> None:
+        oldest = min(self._active) if self._active else self._epoch
+        keep = []
+        for tag, release in self._retired:
+            if tag < oldest:
+                try:
+                    release()
+                except Exception as e:  # noqa: BLE001 - a dead cluster keeps nothing anyway
+                    log.info("deferred release failed: %s", e)
+            else:
+                keep.append((tag, release))
+        self._retired = keep
+
+    def _begin(self) -> int:
+        with self._lock:
+            e = self._epoch
+            self._active[e] += 1
+            return e
+
+    def _end(self, e: int) -> None:
+        with self._lock:
+            self._active[e] -= 1
+            if not self._active[e]:
+                del self._active[e]
+            self._sweep()
 
     # ---- the cluster --------------------------------------------------------------------
 
@@ -132,33 +197,36 @@ class DaskRenderer:
             raise ClusterUnavailable("the Dask cluster has no workers")
         return ws
 
-    def warm_up(self, dtypes) -> dict[str, float]:
-        """server.dask_tasks.warm_up on every worker (ms each): the kernels for these dtypes
-        loaded from numba's cache, or compiled once, before a frame waits for them."""
-        return self.client.run(dask_tasks.warm_up, [np.dtype(d).str for d in dtypes])
+    def warm_up(self, dtypes, workers: list[str] | None = None) -> dict[str, float]:
+        """server.dask_tasks.warm_up on ``workers`` (default every worker; ms each): the
+        kernels for these dtypes loaded from numba's cache, or compiled once, before a frame
+        waits for them."""
+        return self.client.run(dask_tasks.warm_up, [np.dtype(d).str for d in dtypes], workers=workers)
 
     # ---- placement ----------------------------------------------------------------------
 
     def add_volume(self, volume: Volume, bricks_count: int | None = None, params: RenderParams | None = None) -> Placement:
-        """Cut ``volume`` into bricks and scatter each (with its ghost) to its holders."""
+        """Cut ``volume`` into bricks and scatter each (with its ghost) to its holders.  The
+        scatter runs outside the lock (frames of other volumes go on); the old placement of
+        the same name is released once the frames using it are done."""
+        ws = self.workers()
+        count = bricks_count or self.bricks_per_worker * len(ws)
+        p = params or RenderParams()
+        ref = bricks.plan(volume, p, count, estimate_cost=False)
+        pl = Placement(volume, f"{volume.name}-{uuid.uuid4().hex[:10]}", count, ref[0].grid, p.sampling)
+        copies = min(1 + self.replicas, len(ws))
+        for t in ref:
+            k = t.index * len(ws) // count
+            start, stop = resident_box(volume.shape, volume.spacing, t.lo, t.hi, p.sampling,
+                                       min(self.min_sampling, p.sampling))
+            pl.bricks.append(Brick(t.index, start, stop, [ws[(k + c) % len(ws)] for c in range(copies)], []))
+        self._scatter(pl, pl.bricks)
         with self._lock:
-            ws = self.workers()
-            count = bricks_count or self.bricks_per_worker * len(ws)
-            p = params or RenderParams()
-            ref = bricks.plan(volume, p, count, estimate_cost=False)
-            old = self._placements.pop(volume.name, None)
-            pl = Placement(volume, f"{volume.name}-{uuid.uuid4().hex[:10]}", count, ref[0].grid, p.sampling)
-            copies = min(1 + self.replicas, len(ws))
-            for t in ref:
-                k = t.index * len(ws) // count
-                start, stop = resident_box(volume.shape, volume.spacing, t.lo, t.hi, p.sampling,
-                                           min(self.min_sampling, p.sampling))
-                pl.bricks.append(Brick(t.index, start, stop, [ws[(k + c) % len(ws)] for c in range(copies)], []))
-            self._scatter(pl, pl.bricks)
+            old = self._placements.get(volume.name)
             self._placements[volume.name] = pl
-            if old is not None:
-                self._release(old)
-            return pl
+        if old is not None:
+            self._retire(lambda: self._release(old))
+        return pl
 
     def _scatter(self, pl: Placement, todo: list[Brick], only: dict | None = None) -> None:
         """Send the boxes of ``todo`` to their holders (``only``: brick index -> the copy
@@ -197,17 +265,20 @@ class DaskRenderer:
     def drop_volume(self, name: str) -> None:
         with self._lock:
             pl = self._placements.pop(name, None)
-            if pl is not None:
-                self._release(pl)
+        if pl is not None:
+            self._retire(lambda: self._release(pl))
 
     def placement(self, name: str) -> Placement:
         if name not in self._placements:
             raise KeyError(f"volume {name!r} was not added to the Dask renderer")
         return self._placements[name]
 
-    def _fit(self, name: str, params: RenderParams, count: int | None) -> tuple[Placement, list[bricks.BrickTask]]:
-        """The placement and this frame's brick tasks; re-place or widen bricks the frame
-        would read outside of."""
+    def _fit(self, name: str, params: RenderParams, count: int | None):
+        """(placement, this frame's brick tasks, its bricks, its start epoch): re-place or
+        widen bricks the frame would read outside of.  Widened bricks are new Brick objects
+        in a new list (a frame in flight keeps the list it was planned with); their old
+        futures are retired, released when the frames that may use them are done.  The
+        caller ends the frame with :meth:`_end` (epoch)."""
         with self._lock:
             pl = self.placement(name)
             if count is not None and count != pl.count:
@@ -217,24 +288,24 @@ class DaskRenderer:
                 pl = self.add_volume(pl.volume, pl.count, params)
                 tasks = bricks.plan(pl.volume, params, pl.count, estimate_cost=False)
             n = pl.volume.shape[::-1]
-            wide = []
+            wide, now = [], list(pl.bricks)
             for t, b in zip(tasks, pl.bricks):
                 need0 = [max(0, a - 1) for a in t.region_start]
                 need1 = [min(m, a + 1) for a, m in zip(t.region_stop, n)]
                 if any(a < s for a, s in zip(need0, b.start)) or any(a > s for a, s in zip(need1, b.stop)):
                     s0, s1 = resident_box(pl.volume.shape, pl.volume.spacing, t.lo, t.hi, params.sampling, params.sampling)
-                    b.start = tuple(min(a, c) for a, c in zip(b.start, s0))
-                    b.stop = tuple(max(a, c) for a, c in zip(b.stop, s1))
-                    wide.append(b)
+                    nb = replace(b, start=tuple(min(a, c) for a, c in zip(b.start, s0)),
+                                 stop=tuple(max(a, c) for a, c in zip(b.stop, s1)), holders=list(b.holders), futures=[],
+                                 generation=b.generation + 1)
+                    now[b.index] = nb
+                    wide.append((b, nb))
             if wide:
                 self.stats["widened"] += len(wide)
-                for b in wide:
-                    old, b.futures, b.generation = b.futures, [], b.generation + 1
-                    for f in old:
-                        if f is not None:
-                            f.release()
-                self._scatter(pl, wide)
-            return pl, tasks
+                self._scatter(pl, [nb for _, nb in wide])
+                pl.bricks = now
+                old = [f for b, _ in wide for f in b.futures if f is not None]
+                self._retire(lambda: [f.release() for f in old])
+            return pl, tasks, pl.bricks, self._begin()
 
     # ---- frames -------------------------------------------------------------------------
 
@@ -247,9 +318,9 @@ class DaskRenderer:
             raise ValueError(f"merge must be one of {MERGES}, got {merge!r}")
         t0 = time.perf_counter()
         for attempt in (1, 2):
-            pl, tasks = self._fit(name, params, bricks_count)
+            pl, tasks, bs, epoch = self._fit(name, params, bricks_count)
             try:
-                res = self._frame(pl, tasks, params, merge, measure)
+                res = self._frame(pl, tasks, bs, params, merge, measure)
             except RENDER_ERRORS:
                 raise
             except ClusterUnavailable:
@@ -262,16 +333,18 @@ class DaskRenderer:
                 self.stats["retried"] += 1
                 self.recover(name)
                 continue
+            finally:
+                self._end(epoch)
             res.info.update(attempts=attempt, wall_ms=(time.perf_counter() - t0) * 1e3)
             return res
         raise AssertionError("unreachable")
 
-    def _choose(self, pl: Placement, alive: set[str]) -> list[tuple[str, object]]:
+    def _choose(self, pl: Placement, bs: list[Brick], alive: set[str]) -> list[tuple[str, object]]:
         """(worker, brick future) per brick: a live holder; with replicas, longest brick
         first to the holder with the least work so far (the last frame's brick times)."""
         load: dict[str, float] = {}
-        out: list[tuple[str, object] | None] = [None] * len(pl.bricks)
-        order = sorted(pl.bricks, key=lambda b: -pl.last_ms.get(b.index, b.box_voxels * 1e-5))
+        out: list[tuple[str, object] | None] = [None] * len(bs)
+        order = sorted(bs, key=lambda b: -pl.last_ms.get(b.index, b.box_voxels * 1e-5))
         for b in order:
             cands = [(a, f) for a, f in zip(b.holders, b.futures) if a in alive and f is not None]
             if not cands:
@@ -283,47 +356,54 @@ class DaskRenderer:
             out[b.index] = (a, f)
         return out  # type: ignore[return-value]
 
-    def _frame(self, pl: Placement, tasks, params: RenderParams, merge: str, measure: bool) -> RenderResult:
+    def _frame(self, pl: Placement, tasks, bs: list[Brick], params: RenderParams, merge: str,
+               measure: bool) -> RenderResult:
         c = self.client
         frame = next(self._frames)
         ws = self.workers()
-        chosen = self._choose(pl, set(ws))
+        chosen = self._choose(pl, bs, set(ws))
         before = c.run(dask_tasks.incoming_bytes) if measure else None
         t0 = time.perf_counter()
-        leaves = [c.submit(dask_tasks.render_brick, f, pl.meta(b), t, workers=[a], allow_other_workers=False,
-                           pure=False, key=f"permweb-render-{pl.token}-{frame}-{t.index}")
-                  for t, b, (a, f) in zip(tasks, pl.bricks, chosen)]
-        used = {a for a, _ in chosen}
-        mode = kernel_mode(params)
-        geom = make_geometry(pl.volume.shape, params.view, pl.volume.spacing, params.sampling)
-        st = pl.volume.stats
-        to_client = 0
-        if merge == "cluster":
-            nodes = itertools.count()
+        futures: list = []  # every task of this frame: cancelled (released) when it ends, whatever happened
+        try:
+            leaves = [c.submit(dask_tasks.render_brick, f, pl.meta(b), t, workers=[a], allow_other_workers=False,
+                               pure=False, key=f"permweb-render-{pl.token}-{frame}-{t.index}")
+                      for t, b, (a, f) in zip(tasks, bs, chosen)]
+            futures += leaves
+            used = {a for a, _ in chosen}
+            mode = kernel_mode(params)
+            geom = make_geometry(pl.volume.shape, params.view, pl.volume.spacing, params.sampling)
+            st = pl.volume.stats
+            if merge == "cluster":
+                nodes = itertools.count()
 
-            def pair(a, b):
-                return c.submit(dask_tasks.merge_node, a, b, mode, pure=False,
-                                key=f"permweb-merge-{pl.token}-{frame}-{next(nodes)}")
+                def pair(a, b):
+                    futures.append(c.submit(dask_tasks.merge_node, a, b, mode, pure=False,
+                                            key=f"permweb-merge-{pl.token}-{frame}-{next(nodes)}"))
+                    return futures[-1]
 
-            root = bricks.kd_reduce(pl.grid, leaves.__getitem__, pair)
-            fin = c.submit(dask_tasks.finish_node, root, geom.image_shape, mode, st["vmin"], st["vmax"], pure=False,
-                           key=f"permweb-finish-{pl.token}-{frame}")
-            self._wait([fin], used)
-            image, merged, (owned, visited) = fin.result()
-            parts = merged.parts
-            to_client = int(image.nbytes)
-            t1 = time.perf_counter()
-            merge_ms = merged.merge_ms
-        else:
-            self._wait(leaves, used)
-            full = c.gather(leaves)
-            to_client = sum(dask_tasks.nbytes(p) for p in full)
-            t1 = time.perf_counter()
-            sub = bricks.merge(full, params, pl.grid)
-            image = bricks.finish(pl.volume, params, sub)
-            owned, visited = sub.owned, sub.visited
-            parts = [replace(p, subframe=None) for p in full]
-            merge_ms = (time.perf_counter() - t1) * 1e3
+                root = bricks.kd_reduce(pl.grid, leaves.__getitem__, pair)
+                fin = c.submit(dask_tasks.finish_node, root, geom.image_shape, mode, st["vmin"], st["vmax"], pure=False,
+                               key=f"permweb-finish-{pl.token}-{frame}")
+                futures.append(fin)
+                self._wait([fin], used)
+                got = fin.result()
+                image, merged, (owned, visited) = got
+                parts = merged.parts
+                t1 = time.perf_counter()
+                merge_ms = merged.merge_ms
+            else:
+                self._wait(leaves, used)
+                got = full = c.gather(leaves)
+                t1 = time.perf_counter()
+                sub = bricks.merge(full, params, pl.grid)
+                image = bricks.finish(pl.volume, params, sub)
+                owned, visited = sub.owned, sub.visited
+                parts = [replace(p, subframe=None) for p in full]
+                merge_ms = (time.perf_counter() - t1) * 1e3
+        finally:
+            self._drop(futures)
+        to_client = serialized_bytes(got)
         between = None
         if measure:
             after = c.run(dask_tasks.incoming_bytes)
@@ -342,6 +422,19 @@ class DaskRenderer:
                 "spread": (max(busy) / min(busy)) if busy else 1.0, "parts_ms": [q.ms for q in parts],
                 "brick_workers": [q.worker for q in parts]}
         return RenderResult(image, stages, geom, owned, visited, all(q.grey for q in parts), params.ert, info)
+
+    def _drop(self, futures: list) -> None:
+        """End a frame's tasks now, not when the garbage collector gets to their futures:
+        the unfinished ones cancelled (a failed or timed-out frame stops using the cluster),
+        every one released (the workers forget its result: they keep only their bricks)."""
+        pending = [f for f in futures if not f.done()]
+        if pending and getattr(self.client, "status", None) == "running":
+            try:
+                self.client.cancel(pending)
+            except Exception as e:  # noqa: BLE001 - the cluster went: it keeps nothing
+                log.info("could not cancel %d tasks: %s", len(pending), e)
+        for f in futures:
+            f.release()
 
     def _wait(self, futures: list, used: set[str]) -> None:
         """Until ``futures`` are done; WorkerLost as soon as a worker of ``used`` leaves."""
@@ -368,7 +461,8 @@ class DaskRenderer:
 
     def recover(self, name: str | None = None) -> int:
         """Bricks whose holders left: promote a live copy, re-scatter what is missing onto
-        the live workers (fewest bricks first); how many copies were re-scattered."""
+        the live workers (fewest bricks first); how many copies were re-scattered.  New
+        Brick objects in a new list: a frame in flight keeps the bricks it was planned with."""
         with self._lock:
             alive = self.workers()
             sent = 0
@@ -379,13 +473,12 @@ class DaskRenderer:
                         if a in count:
                             count[a] += 1
                 want = min(1 + self.replicas, len(alive))
-                todo, only = [], {}
+                todo, only, now, lost = [], {}, [], []
                 for b in pl.bricks:
                     keep = [(a, f) for a, f in zip(b.holders, b.futures) if a in count and f is not None]
-                    for a, f in zip(b.holders, b.futures):
-                        if a not in count and f is not None:
-                            f.release()
-                    b.holders, b.futures = [a for a, _ in keep], [f for _, f in keep]
+                    lost += [f for a, f in zip(b.holders, b.futures) if a not in count and f is not None]
+                    b = replace(b, holders=[a for a, _ in keep], futures=[f for _, f in keep])
+                    now.append(b)
                     while len(b.holders) < want:
                         a = min((w for w in alive if w not in b.holders), key=lambda w: count[w])
                         count[a] += 1
@@ -396,6 +489,9 @@ class DaskRenderer:
                 if todo:
                     self._scatter(pl, todo, only)
                     sent += sum(len(v) for v in only.values())
+                pl.bricks = now
+                if lost:
+                    self._retire(lambda lost=lost: [f.release() for f in lost])
             self.stats["rescattered"] += sent
             return sent
 

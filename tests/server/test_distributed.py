@@ -8,10 +8,12 @@ import os
 import signal
 import threading
 import time
+import uuid
 
 import numpy as np
 import pytest
 
+from renderer.params import DRAFT_SAMPLING
 from renderer.pipeline import RenderParams, render
 from renderer.view import PERM_MARGIN
 from renderer.volume import Volume
@@ -24,6 +26,13 @@ from tests.conftest import importable, require
 MEMORY_LIMIT = 8 << 20
 
 TOL = 1e-6  # renderer/bricks.py: bricks merged = the frame within 1e-6 (ert 1)
+
+#: A worker's window caches per voxel of a brick's resident box, stated from what they hold
+#: (renderer/normals.py, docs/performance.md): quantised normals 3 B/voxel when shaded, the
+#: octree's leaf statistics well under 1 B/voxel; uint8 volumes classify through a 256-row
+#: value table, no 16 B/voxel classified volume.  Plus a fixed allowance for the tables.
+CACHE_B_PER_VOXEL = {"shaded": 4.0, "unshaded": 1.0}
+CACHE_TABLES = 64 << 10
 
 
 def _cluster_config():
@@ -64,7 +73,8 @@ CASES = [
     (RenderParams(100, 45, -10, mode="mip", filter="zoh"), 4),
     (RenderParams(-60, 10, 200, classification="post", shading=True, ert=1.0, filter="zoh"), 3),
     (RenderParams(45, 45, 0, mode="minip", sampling=1.5), 6),
-    (RenderParams(5, 170, 33, mode="average", sampling=0.5), 6),  # coarser than the placement's ghost: widened
+    (RenderParams(5, 170, 33, mode="average", sampling=DRAFT_SAMPLING), 6),  # a draft's sampling: the ghost covers it
+    (RenderParams(5, 170, 33, mode="average", sampling=0.25), 6),  # coarser than the placement's ghost: widened
 ]
 
 
@@ -76,6 +86,8 @@ def test_cluster_render_equals_local_render(client):
     dr.add_volume(vol)
     workers = set(client.scheduler_info()["workers"])
     for p, n in CASES:
+        if p.sampling == 0.25:
+            assert dr.stats["widened"] == 0  # every frame so far, the draft sampling included, fitted the ghost
         ref = render(vol, p).image
         for merge in ("cluster", "client"):
             res = dr.render("sl", p, bricks_count=n, merge=merge, measure=True)
@@ -86,12 +98,18 @@ def test_cluster_render_equals_local_render(client):
             ran = res.info["brick_workers"]
             assert all(w in b.holders for w, b in zip(ran, pl.bricks)), (ran, [b.holders for b in pl.bricks])
             assert set(ran) == workers
+            # bytes to the client, measured (serialized results), against bounds from the image
+            # alone: the cluster merge sends the float32 image plus a few records (< 2 KiB a
+            # brick); the client merge n subframes, 20 B a pixel (acc RGBA float32 + zfirst
+            # int32), each at most the image's size (its footprint) and all of them together
+            # at least the pixels the volume covers (some of the image, here > 1/8 of it)
+            got, px = res.info["bytes_to_client"], res.image.shape[0] * res.image.shape[1]
             if merge == "client":
                 assert res.info["bytes_between_workers"] == 0
-                assert res.info["bytes_to_client"] > res.image.nbytes // 2
+                assert px * 20 / 8 < got <= n * (px * 20 + 2048), (got, px)
             else:
-                assert res.info["bytes_to_client"] == res.image.nbytes
-    assert dr.stats["widened"] > 0  # the sampling-0.5 frame needed wider ghosts
+                assert res.image.nbytes < got <= res.image.nbytes + n * 2048 + 4096, (got, res.image.nbytes)
+    assert dr.stats["widened"] > 0  # the sampling-0.25 frame needed wider ghosts
     with pytest.raises(KeyError, match="was not added"):
         dr.render("nope", RenderParams())
     dr.drop_volume("sl")
@@ -116,13 +134,23 @@ def test_each_worker_holds_only_its_bricks(client):
     held = dr.resident()
     assert len(held) == W
     nz, ny, nx = vol.shape
-    ghost = (PERM_MARGIN + 1 + 3 + 2) * ny * nz  # the cut plane (x), grown on one side by the ghost width
+    # Ghost width per side, in data voxels (uniform spacing, stated from the method, not the
+    # code): the permutation's worst displacement, PERM_MARGIN virtual voxels of the coarsest
+    # grid the placement covers (1 / DRAFT_SAMPLING data voxels each); + 2 for the trilinear
+    # footprint (the far corner of the sample's cell, and the sample's position rounded down);
+    # + 1 for the gradient stencil (central differences); + 1 for the cut rounded to a virtual
+    # voxel.  The cut plane is x: one slab of that width on the inner side of each brick.
+    width = PERM_MARGIN / DRAFT_SAMPLING + 2 + 1 + 1
+    ghost = width * ny * nz
     for addr, h in held.items():
         mine = [b for b in pl.bricks if b.holders == [addr]]
         assert len(mine) == 1, (addr, [b.holders for b in pl.bricks])
         # the worker's own store: exactly its brick's box, which is half the volume plus a ghost slab
         assert sum(h["bricks"].values()) == sum(b.box_voxels for b in mine) * vol.data.itemsize
         assert vol.data.nbytes / W < sum(h["bricks"].values()) <= vol.data.nbytes / W + ghost
+        # and beside Dask's store, its window caches (normals, octree) of that brick only
+        bound = CACHE_B_PER_VOXEL["shaded"] * sum(b.box_voxels for b in mine) + CACHE_TABLES
+        assert 0 < h["cache_bytes"] <= bound, (addr, h["cache_bytes"], bound)
     dr.drop_volume("long")
 
 
@@ -138,38 +166,70 @@ def test_volume_larger_than_any_worker_memory_limit(client):
     dr.add_volume(vol)
     p = RenderParams(15, -25, 5, tf="mri_head", ert=1.0)
     assert np.abs(dr.render("big", p).image - render(vol, p).image).max() <= TOL
-    # what each worker keeps once the frame's results are released: its bricks, under its limit.
-    # Results are released asynchronously (slowly on a loaded machine): wait for them, and if a
-    # frame result is still held then, it must be small beside the brick (at most 2 %: a
-    # subframe, not a copy of volume data), which is what "holds only its bricks" means here.
+    # what each worker keeps once the frame's results are released (DaskRenderer releases
+    # them when the frame ends; the scheduler tells the workers asynchronously): exactly the
+    # keys of its bricks, nothing else - waited for, and a failure if not so within 30 s
+    want = {}
+    for b in dr.placement("big").bricks:
+        want.setdefault(b.holders[0], set()).update(f.key for f in b.futures)
     deadline = time.monotonic() + 30
     while True:
         held = dr.resident()
-        if all(not h["others"] for h in held.values()) or time.monotonic() > deadline:
+        if all(set(h["bricks"]) == want.get(a, set()) and not h["others"] for a, h in held.items()):
             break
+        if time.monotonic() > deadline:
+            pytest.fail(f"30 s after the frame the workers still hold more than their bricks: "
+                        f"{ {a: (h['others'], sorted(set(h['bricks']) - want.get(a, set()))) for a, h in held.items()} }")
         time.sleep(0.05)
     for addr, h in held.items():
         bricks = sum(h["bricks"].values())
-        assert bricks <= h["managed"] <= h["memory_limit"], (addr, h)
-        assert h["managed"] - bricks <= 0.02 * bricks, (addr, h)
+        assert bricks == h["managed"] <= h["memory_limit"], (addr, h)
+        box = sum(b.box_voxels for b in dr.placement("big").bricks if b.holders == [addr])
+        assert h["cache_bytes"] <= CACHE_B_PER_VOXEL["unshaded"] * box + CACHE_TABLES, (addr, h["cache_bytes"], box)
     dr.drop_volume("big")
 
 
 def _kill_a_worker_mid_frame(client, dr, name, p):
-    """Render in a thread; SIGKILL one worker's process while the brick tasks run."""
+    """Render in a thread; SIGKILL one worker's process while the frame's brick task waits on
+    it.  Deterministic: the victim's one thread is first taken by a task that waits on a
+    distributed.Event, so the frame's brick task pinned there is queued behind it and the
+    frame cannot finish before the kill; the kill happens once the scheduler shows that
+    brick task processing on the victim.  Returns (result, victim address)."""
+    from distributed import Event
+
+    from server import dask_tasks
+
     pids = client.run(os.getpid)
+    victim = sorted(pids)[0]
+    tag = uuid.uuid4().hex[:8]
+    gate, started = Event(f"gate-{tag}", client=client), Event(f"started-{tag}", client=client)
+
+    def hold(gate_name, started_name):
+        from distributed import Event
+
+        Event(started_name).set()
+        Event(gate_name).wait(120)
+
+    blocker = client.submit(hold, gate.name, started.name, workers=[victim], allow_other_workers=False, pure=False)
+    assert started.wait(30), "the blocking task did not start on the victim"
     out = {}
     th = threading.Thread(target=lambda: out.update(res=dr.render(name, p)), daemon=True)
     th.start()
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and not any(client.processing().values()):
-        time.sleep(0.002)
-    victim = sorted(pids)[0]
+    deadline = time.monotonic() + 30
+    while not any(str(k).startswith("permweb-render-") for k in client.processing([victim]).get(victim, ())):
+        assert time.monotonic() < deadline, "the frame's brick task never reached the victim"
+        time.sleep(0.01)
+    assert th.is_alive()  # its brick on the victim is queued behind the blocker
     os.kill(pids[victim], signal.SIGKILL)
     th.join(60)
     assert not th.is_alive()
-    # the nanny restarts the worker (another address); wait for two again
+    gate.set()
+    client.cancel([blocker])
+    # the nanny restarts the worker (another address); wait for two again, and warm the new
+    # one up as the service does, so later frames do not compile inside their timeouts
     client.wait_for_workers(2, timeout=30)
+    new = [a for a in client.scheduler_info()["workers"] if a not in pids]
+    client.run(dask_tasks.warm_up, ["|u1"], workers=new)
     return out.get("res"), victim
 
 
@@ -177,10 +237,10 @@ def _kill_a_worker_mid_frame(client, dr, name, p):
 def test_worker_lost_mid_frame(client, replicas):
     from server.distributed import DaskRenderer
 
-    vol = _vol((96, 96, 96), f"f{replicas}")
+    vol = _vol((64, 64, 64), f"f{replicas}")
     dr = DaskRenderer(client, replicas=replicas)
     dr.add_volume(vol)
-    slow = RenderParams(20, 30, 40, tf="mri_head", shading=True, normals="exact", ert=1.0, sampling=2.5)
+    slow = RenderParams(20, 30, 40, tf="mri_head", shading=True, ert=1.0)  # held back by the blocker, not slow
     res, victim = _kill_a_worker_mid_frame(client, dr, vol.name, slow)
     assert res is not None and np.abs(res.image - render(vol, slow).image).max() <= TOL
     assert dr.stats["retried"] == 1
