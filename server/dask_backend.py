@@ -77,21 +77,35 @@ class DaskSupervisor:
         self._client = None
         self._renderer = None
         self._placed: dict[str, str] = {}  # volume name -> the shm block placed (a re-upload is placed anew)
-        self._warmed: set[str] = set()  # dtypes the cluster's workers have warmed up for
+        self._warmed: dict[str, set] = {}  # worker address -> dtypes it has warmed up for
+        self._dtypes: dict[str, str] = {}  # volume name placed -> its dtype (what a new worker warms up for)
+        self._connecting = threading.Lock()  # one (re)connection at a time: the monitor's
+        self._warming = threading.Lock()
+        self._volume_locks: dict[str, threading.Lock] = {}  # one placement of a volume at a time
         self.cluster: dict = {"scheduler": settings.dask_scheduler, "reachable": False, "workers": 0}
 
     # ---- the cluster --------------------------------------------------------------------
 
-    def _connect(self):
-        """The DaskRenderer on a live client (made, or made again after the cluster went)."""
-        from distributed import Client
-
+    def _connect(self, reconnect: bool = False):
+        """The DaskRenderer on the live client.  Only the monitor (and start-up) pass
+        ``reconnect``: they make the client (again, after the cluster went), which can take
+        ``dask_connect_timeout``.  A job never waits for that: with no live client, or while
+        the monitor knows the cluster is unreachable, it gets ClusterUnavailable at once."""
         from .distributed import ClusterUnavailable, DaskRenderer
 
-        with self._lock:
+        if not reconnect:
+            dr = self._renderer
+            if dr is None or not self.cluster.get("reachable"):
+                raise ClusterUnavailable(f"the Dask scheduler at {self.settings.dask_scheduler} is unreachable: "
+                                         f"{self.cluster.get('error', 'not connected')}")
+            return dr
+        from distributed import Client
+
+        with self._connecting:
             c = self._client
             if c is not None and c.status not in ("running", "connecting"):
-                self._drop_client()
+                with self._lock:
+                    self._drop_client()
                 c = None
             if c is None:
                 try:
@@ -99,11 +113,11 @@ class DaskSupervisor:
                                set_as_default=False)
                 except (OSError, TimeoutError) as e:
                     raise ClusterUnavailable(f"cannot reach the Dask scheduler at {self.settings.dask_scheduler}: {e}") from e
-                self._client = c
-                self._renderer = DaskRenderer(c, replicas=self.settings.dask_replicas, merge=self.settings.dask_merge,
-                                              timeout_s=self.settings.render_timeout)
-                self._placed.clear()
-                self._warmed = set()
+                with self._lock:
+                    self._client = c
+                    self._renderer = DaskRenderer.from_settings(c, self.settings)
+                    self._placed.clear()
+                    self._warmed.clear()
                 log.info("connected to the Dask scheduler %s: %d workers", self.settings.dask_scheduler,
                          len(c.nthreads()))
             return self._renderer
@@ -117,28 +131,43 @@ class DaskSupervisor:
             except Exception:  # noqa: BLE001 - it is gone already
                 pass
 
-    def _renderer_for(self, name: str):
-        """The renderer with ``name`` placed on the cluster (placed now if it is not)."""
+    def _warm(self, dr, ws: list[str], dtypes) -> None:
+        """Every worker of ``ws`` warmed up for ``dtypes`` (server.dask_tasks.warm_up), like a
+        forked worker before its first frame - a worker the nanny restarted included (a new
+        address), so no frame compiles kernels inside its timeout."""
+        with self._warming:
+            for dt in dtypes:
+                cold = [w for w in ws if dt not in self._warmed.get(w, ())]
+                if cold:
+                    ms = dr.warm_up([dt], workers=cold)
+                    for w in cold:
+                        self._warmed.setdefault(w, set()).add(dt)
+                    log.info("Dask workers warmed up for %s: %s ms", dt, ", ".join(f"{v:.0f}" for v in ms.values()))
+
+    def _renderer_for(self, name: str, reconnect: bool = False):
+        """The renderer with ``name`` placed on the cluster (placed now if it is not).  The
+        scatter holds only this volume's lock: frames of the other volumes go on."""
         from .distributed import ClusterUnavailable
 
-        dr = self._connect()
+        dr = self._connect(reconnect)
         try:
             ws = dr.workers()
-        except ClusterUnavailable:
-            self.cluster.update(reachable=False, workers=0)
+        except ClusterUnavailable as e:
+            self.cluster.update(reachable=False, workers=0, error=str(e))
             raise
         self.cluster.update(reachable=True, workers=len(ws))
         sv = self.store[name]
+        self._warm(dr, ws, {sv.dtype} | set(self._dtypes.values()))
         with self._lock:
+            vlock = self._volume_locks.setdefault(name, threading.Lock())
+        with vlock:
             if self._placed.get(name) != sv.shm.name:
-                if sv.dtype not in self._warmed:  # like a forked worker: kernels ready before the first frame
-                    ms = dr.warm_up([sv.dtype])
-                    self._warmed.add(sv.dtype)
-                    log.info("Dask workers warmed up for %s: %s ms", sv.dtype,
-                             ", ".join(f"{v:.0f}" for v in ms.values()))
                 t0 = time.perf_counter()
                 pl = dr.add_volume(sv.volume())
-                self._placed[name] = sv.shm.name
+                with self._lock:
+                    if self._renderer is dr:
+                        self._placed[name] = sv.shm.name
+                        self._dtypes[name] = sv.dtype
                 log.info("volume %s: %d bricks scattered to %d Dask workers in %.0f ms", name, len(pl.bricks), len(ws),
                          (time.perf_counter() - t0) * 1e3)
         return dr
@@ -148,17 +177,18 @@ class DaskSupervisor:
         loop = asyncio.get_running_loop()
         for name in self.store.names():  # place what was loaded at start-up (if the cluster is there)
             try:
-                await loop.run_in_executor(self._pool, self._renderer_for, name)
+                await loop.run_in_executor(self._pool, self._renderer_for, name, True)
             except Exception as e:  # noqa: BLE001 - the first frame tries again
                 log.warning("volume %s not placed on the cluster yet: %s", name, e)
                 break
 
     async def _monitor(self) -> None:
-        """STATUS's view of the cluster, refreshed every 2 s (ready: 0 while it is gone)."""
+        """STATUS's view of the cluster, refreshed every 2 s (ready: 0 while it is gone), and
+        the only place a lost client is made again (a job never waits for a connection)."""
         loop = asyncio.get_running_loop()
         while not self.closing:
             try:
-                n = await loop.run_in_executor(self._pool, lambda: len(self._connect().workers()))
+                n = await loop.run_in_executor(self._pool, lambda: len(self._connect(reconnect=True).workers()))
                 self.cluster.update(reachable=True, workers=n)
             except Exception as e:  # noqa: BLE001
                 self.cluster.update(reachable=False, workers=0, error=str(e))
@@ -194,8 +224,10 @@ class DaskSupervisor:
     def _forget(self, name) -> None:
         with self._lock:
             self._placed.pop(name, None)
-            if self._renderer is not None:
-                self._renderer.drop_volume(name)
+            self._dtypes.pop(name, None)
+            dr = self._renderer
+        if dr is not None:
+            dr.drop_volume(name)
 
     # ---- jobs ---------------------------------------------------------------------------
 

@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from server.testing import _terminate, free_port, start_render_server, wait_unti
 from tests.conftest import importable, require
 
 TOL = 1e-6  # bricks merged = the frame within 1e-6 with ert 1 (renderer/bricks.py)
+CONNECT_TIMEOUT = 3.0  # PERMWEB_DASK_CONNECT_TIMEOUT of the render server under test
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +73,9 @@ def dask_cluster(tmp_path_factory):
 def dask_server(dask_cluster, tmp_path_factory, phantom_path):
     tmp = tmp_path_factory.mktemp("rs-dask")
     rs = start_render_server(tmp, [phantom_path], workers=2, extra_args=["--dask", dask_cluster["address"]],
-                             extra_env={"PERMWEB_DASK_CONNECT_TIMEOUT": "3"})
+                             extra_env={"PERMWEB_DASK_CONNECT_TIMEOUT": str(CONNECT_TIMEOUT),
+                                        # quality=auto is checked to work here, not calibrated well: one frame, one angle
+                                        "PERMWEB_CALIBRATION_FRAMES": "1", "PERMWEB_CALIBRATION_ANGLES": "1"})
     try:
         yield rs
     finally:
@@ -101,7 +105,9 @@ def test_spawned_cluster_holds_only_its_bricks_and_renders_the_local_image(dask_
     from server.volumes import load_volume
 
     vol = load_volume(phantom_path)
-    dr = DaskRenderer(dask_cluster["client"], merge="cluster")
+    # ghosts for sampling >= 1 (11 voxels a side): the default's, for the drafts' 0.5, is 18 -
+    # more than half of this 32³ phantom's brick, so each worker would hold all of it
+    dr = DaskRenderer(dask_cluster["client"], merge="cluster", min_sampling=1.0)
     pl = dr.add_volume(vol)
     p = params_from_json({"rx": 25, "ry": -40, "tf": "mri_head", "shading": True, "ert": 1.0}, vol.stats)
     assert np.abs(dr.render(vol.name, p).image - render(vol, p).image).max() <= TOL
@@ -174,57 +180,87 @@ def test_upload_is_bricked_and_scattered(dask_server, dask_cluster):
 
 
 def test_worker_lost_mid_frame_through_the_service_then_the_next_frame(dask_server, dask_cluster, phantom_path):
-    """SIGKILL one `dask worker` process while the service's frame runs on it: the frame is
-    recomputed (its bricks re-scattered from the render server's copy) or answered 503; the
-    next frame is an image equal to the local render."""
+    """SIGKILL one `dask worker` process while the service's frame waits on it: the frame is
+    recomputed (its brick re-scattered from the render server's copy); the next frame, on
+    the restarted worker too, is an image equal to the local render."""
     import signal
     import threading
 
-    from server.testing import SLOW
     from server.volumes import load_volume
+
+    from distributed import Event
+
+    from server import dask_tasks
 
     vol = load_volume(phantom_path)
     name = Path(phantom_path).stem
     client = dask_cluster["client"]
     pids = client.run(os.getpid)
+    victim = sorted(pids)[0]
+    # deterministic: the victim's one thread is held by a task waiting on an Event, so the
+    # service's brick task pinned there queues behind it and the frame cannot end before the kill
+    gate, started = Event("svc-gate", client=client), Event("svc-started", client=client)
+
+    def hold(gate_name, started_name):
+        from distributed import Event
+
+        Event(started_name).set()
+        Event(gate_name).wait(120)
+
+    blocker = client.submit(hold, gate.name, started.name, workers=[victim], allow_other_workers=False, pure=False)
+    assert started.wait(30)
     out = {}
-    slow = {**SLOW, "sampling": 4.0}
-    th = threading.Thread(target=lambda: out.update(m=dask_server.render(name, slow, fmt="npy", timeout=120)))
+    p0 = {"rx": 20, "ry": 30, "ert": 1.0}
+    th = threading.Thread(target=lambda: out.update(m=dask_server.render(name, p0, fmt="npy", timeout=120)))
     th.start()
-    wait_until(lambda: any(client.processing().values()), 30, "brick tasks running", 0.002)
-    os.kill(pids[sorted(pids)[0]], signal.SIGKILL)
+    wait_until(lambda: any(str(k).startswith("permweb-render-") for k in client.processing([victim]).get(victim, ())),
+               30, "the frame's brick task queued on the victim", 0.01)
+    assert th.is_alive()
+    os.kill(pids[victim], signal.SIGKILL)
     th.join(120)
+    gate.set()
+    client.cancel([blocker])
     m = out["m"]
-    if m.type == MsgType.IMAGE:
-        assert np.abs(_image(m) - render(vol, params_from_json(slow, vol.stats)).image).max() <= TOL
-        assert m.header["dask_attempts"] == 2
-    else:
-        assert m.header["code"] == "worker_crashed", m.header
-    client.wait_for_workers(2, timeout=30)  # the nanny restarted it
+    # the victim died with the brick task waiting on it: the service re-scattered that brick
+    # to the surviving worker and rendered the frame again (its second attempt)
+    assert m.type == MsgType.IMAGE, m.header
+    assert np.abs(_image(m) - render(vol, params_from_json(p0, vol.stats)).image).max() <= TOL
+    assert m.header["dask_attempts"] == 2
+    client.wait_for_workers(2, timeout=30)  # the nanny restarted it (another address)
+    new = [a for a in client.scheduler_info()["workers"] if a not in pids]
+    assert new
     p = {"rx": 33, "ry": 12, "ert": 1.0}
-    nxt = wait_until(lambda: (r := dask_server.render(name, p, fmt="npy")).type == MsgType.IMAGE and r, 30, "an image")
+    nxt = dask_server.render(name, p, fmt="npy")  # the service warms the new worker up before this frame
+    assert nxt.type == MsgType.IMAGE, nxt.header
     assert np.abs(_image(nxt) - render(vol, params_from_json(p, vol.stats)).image).max() <= TOL
+    client.run(dask_tasks.warm_up, ["|u1", "<f4"], workers=new)  # (cheap if so) for the tests after this
 
 
-def test_cluster_gone_answers_503_fast_then_it_comes_back(dask_server, dask_web, dask_cluster,
-                                                                              phantom_path):
+def test_cluster_gone_answers_503_at_once_then_it_comes_back(dask_server, dask_web, dask_cluster, phantom_path):
     import httpx
 
     name = Path(phantom_path).stem
     assert dask_server.render(name, {"rx": 5}).type == MsgType.IMAGE
     _terminate(dask_cluster["procs"]["workers"])
     _terminate(dask_cluster["procs"]["scheduler"])
-    for _ in range(2):
-        t0 = time.monotonic()
-        m = dask_server.render(name, {"rx": 7}, timeout=60)
-        assert m.type == MsgType.ERROR and m.header["code"] == "worker_crashed", m.header  # web tier: 503
-        assert "Dask cluster" in m.header["message"]
-        assert time.monotonic() - t0 < 15
+    m = dask_server.render(name, {"rx": 7}, timeout=60)  # this one may find out the slow way
+    assert m.type == MsgType.ERROR and m.header["code"] == "worker_crashed", m.header  # web tier: 503
+    assert "Dask cluster" in m.header["message"]
     st = wait_until(lambda: (s := dask_server.status())["ready"] == 0 and s, 10, "ready 0")
     assert st["dask"]["reachable"] is False
-    r = httpx.get(dask_web.url + "/api/v1/render", params={"volume": name, "rx": 9}, timeout=60)
-    assert r.status_code == 503 and "Dask cluster" in r.text, (r.status_code, r.text)
     assert httpx.get(dask_web.url + "/health/render", timeout=10).json()["status"] == "starting"
+    # known unreachable: every request is answered 503 + Retry-After at once, none waits for a
+    # connection attempt (those are the monitor's) - 10 at the same time, all answered within
+    # 2 x the connect timeout together, where one connection attempt each would take 10 x
+    with ThreadPoolExecutor(10) as pool:
+        t0 = time.monotonic()
+        rs = list(pool.map(lambda i: httpx.get(dask_web.url + "/api/v1/render", params={"volume": name, "rx": 9 + i},
+                                               timeout=60), range(10)))
+        took = time.monotonic() - t0
+    assert len(rs) == 10
+    assert all(r.status_code == 503 and "Retry-After" in r.headers for r in rs), [(r.status_code, r.text) for r in rs]
+    assert any("Dask cluster" in r.text or "Dask scheduler" in r.text for r in rs), [r.text for r in rs]
+    assert took < 2 * CONNECT_TIMEOUT, took
     # the cluster comes back (new, empty workers): the bricks are scattered again and frames succeed
     dask_cluster["procs"]["spawn"]()
     from server.volumes import load_volume
