@@ -300,11 +300,11 @@ class DaskRenderer:
                     now[b.index] = nb
                     wide.append((b, nb))
             if wide:
-                self.stats["widened"] += len(wide)
                 self._scatter(pl, [nb for _, nb in wide])
                 pl.bricks = now
                 old = [f for b, _ in wide for f in b.futures if f is not None]
                 self._retire(lambda: [f.release() for f in old])
+                self.stats["widened"] += len(wide)
             return pl, tasks, pl.bricks, self._begin()
 
     # ---- frames -------------------------------------------------------------------------

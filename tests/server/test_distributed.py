@@ -250,3 +250,53 @@ def test_worker_lost_mid_frame(client, replicas):
     nxt = RenderParams(-10, 5, 60, ert=1.0)
     assert np.abs(dr.render(vol.name, nxt).image - render(vol, nxt).image).max() <= TOL
     dr.drop_volume(vol.name)
+
+
+def test_a_frame_widening_bricks_leaves_a_frame_in_flight_its_bricks(client):
+    """Frame A waits on a worker (its thread held by an Event-waiting task) while frame B,
+    coarser than the placement's ghost, widens every brick: B's new bricks are scattered, A's
+    old ones are retired but kept until A is done; both images equal the local render."""
+    from distributed import Event
+
+    from server.distributed import DaskRenderer
+
+    vol = _vol((40, 40, 40), "cc")
+    dr = DaskRenderer(client)
+    pl = dr.add_volume(vol)
+    old = [f.key for b in pl.bricks for f in b.futures]
+    victim = sorted(client.scheduler_info()["workers"])[0]
+    tag = uuid.uuid4().hex[:8]
+    gate, started = Event(f"gate-{tag}", client=client), Event(f"started-{tag}", client=client)
+
+    def hold(gate_name, started_name):
+        from distributed import Event
+
+        Event(started_name).set()
+        Event(gate_name).wait(120)
+
+    blocker = client.submit(hold, gate.name, started.name, workers=[victim], allow_other_workers=False, pure=False)
+    assert started.wait(30)
+    pa, pb = RenderParams(30, 20, 10, ert=1.0), RenderParams(-40, 15, 70, ert=1.0, sampling=0.25)
+    out = {}
+    ta = threading.Thread(target=lambda: out.update(a=dr.render("cc", pa)), daemon=True)
+    ta.start()
+    deadline = time.monotonic() + 30
+    while not any(str(k).startswith("permweb-render-") for k in client.processing([victim]).get(victim, ())):
+        assert time.monotonic() < deadline, "frame A's brick task never reached the held worker"
+        time.sleep(0.01)
+    tb = threading.Thread(target=lambda: out.update(b=dr.render("cc", pb)), daemon=True)
+    tb.start()
+    deadline = time.monotonic() + 30
+    while not dr.stats["widened"]:
+        assert time.monotonic() < deadline, "frame B did not widen the bricks"
+        time.sleep(0.01)
+    assert ta.is_alive() and dr._retired  # A still runs: the bricks it uses are retired, not released
+    gate.set()
+    ta.join(60)
+    tb.join(60)
+    client.cancel([blocker])
+    assert np.abs(out["a"].image - render(vol, pa).image).max() <= TOL
+    assert np.abs(out["b"].image - render(vol, pb).image).max() <= TOL
+    assert not dr._retired  # both done: the old bricks released
+    assert not set(old) & {f.key for b in dr.placement("cc").bricks for f in b.futures}
+    dr.drop_volume("cc")
