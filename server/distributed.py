@@ -58,11 +58,9 @@ log = logging.getLogger("permweb.distributed")
 
 MERGES = DASK_MERGES  # where a frame's subframes are merged (server/config.py holds both)
 
-#: The placement's ghost covers every sampling >= this without re-scattering: the viewer's
-#: draft sampling (renderer.params.DRAFT_SAMPLING, 0.5), so drafts never widen a brick; a
-#: coarser frame (down to the registry's 0.25) widens the bricks it needs once.  (The
-#: registry's minimum would cover everything but doubles the ghost again: 2 x 7 + 4 voxels
-#: per side at 0.5, 4 x 7 + 4 at 0.25, renderer.window.resident_box.)
+#: The placement's ghost covers every sampling >= this: the viewer's drafts' (renderer.params
+#: DRAFT_SAMPLING), so drafts never widen a brick; a coarser frame widens what it needs once
+#: (covering the registry's 0.25 would double the ghost again: 4 x 7 + 4 voxels per side).
 MIN_SAMPLING = DRAFT_SAMPLING
 
 #: Exceptions a brick task raises for a bad request (passed to the caller, never retried).
