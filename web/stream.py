@@ -6,8 +6,9 @@ Protocol (JSON text messages from the client, JSON + binary from the server):
             a view: every field of POST /api/v1/render (:data:`StreamView` extends
             :data:`web.models.RenderBody`, so the same pydantic model validates it), plus
             ``seq`` (the client's sequence number, echoed), ``draft`` (the cheap setting,
-            for frames during a drag) and ``calibrate`` (drafts: calibrate the scene for
-            quality=auto in the background); ``format`` is png (default), jpeg or webp.
+            for frames during a drag) and ``calibrate`` (a full frame: calibrate its scene
+            for the drafts' quality=auto in the background); ``format`` is png (default),
+            jpeg or webp.
   server -> {"type": "frame", "seq", "quality": "draft" | "full", "setting", "render_ms",
              "stages", "native", "server_ms", "queue_ms", "encode_ms", "bytes", "format",
              "received", "rendered", "dropped"} followed by one binary message: the image.
@@ -23,10 +24,12 @@ render runs replaces the one waiting, which is dropped without being rendered (c
 so a frame never follows a newer one; a view whose ``seq`` is not above the last one
 accepted is dropped as stale.
 
-Drafts: with a calibration table for the scene known to this web tier (fetched in the
-background, server/calibrations.py), ``quality=auto`` with budget :data:`DRAFT_BUDGET_MS`;
-until then the rule :data:`DRAFT_RULE` (zero-order hold, half sampling, i.e. half the image
-side, and the native size rather than an upscaled one).
+Drafts: with a calibration table for the scene known to this web tier, ``quality=auto``
+with budget :data:`DRAFT_BUDGET_MS`; until then the rule :data:`DRAFT_RULE` (zero-order
+hold, half sampling, i.e. half the image side, and the native size rather than an upscaled
+one).  The table is fetched in the background (server/calibrations.py) when a full frame of
+the scene is asked for, i.e. once the user paused on it; drafts never start one, since
+every value of a dragged opacity or window slider is a new scene (see :class:`Calibrations`).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import io
 import json
 import logging
 import time
+from collections import OrderedDict
 from typing import Literal
 
 from fastapi import WebSocket, WebSocketDisconnect
@@ -65,7 +69,7 @@ StreamView = create_model(
     __doc__="A view message of /api/v1/stream: the render fields plus the stream's own.",
     seq=(int, Field(0, ge=0, description="the client's sequence number, echoed by the frame")),
     draft=(bool, Field(False, description="render the cheap draft setting (during a drag)")),
-    calibrate=(bool, Field(True, description="drafts: calibrate the scene for quality=auto in the background")),
+    calibrate=(bool, Field(True, description="full frames: calibrate the scene for the drafts' quality=auto in the background")),
     format=(Literal[STREAM_FORMATS], Field("png", description="png, jpeg or webp")),
 )
 
@@ -82,36 +86,61 @@ def transcode(png: bytes, fmt: str) -> bytes:
 
 class Calibrations:
     """Scenes this web tier has a calibration table for (``app.state.calibrations``):
-    scene key -> "pending" | "ready" | "failed"; tables are fetched in the background, a
-    failed one again after :data:`RETRY_S` (the render server was busy, or restarted)."""
+    scene key -> "pending" | "ready" | "failed", least recently used first.
+
+    A calibration costs seconds of a worker (server/calibrations.py), so the stream starts
+    one only for a scene the user settled on (a full frame, not a draft), at most one at a
+    time per web tier: :meth:`start` while one is pending is ignored, not queued (the drafts
+    of that scene keep the rule; its next full frame asks again).  At most
+    :data:`MAX_SCENES` scenes are remembered (LRU), so opacity or window sliders that make
+    a new scene per value cannot grow the state; a failed scene is retried after
+    :data:`RETRY_S` (the render server was busy, or restarted)."""
 
     RETRY_S = 30.0
+    MAX_SCENES = 32
 
     def __init__(self):
-        self.state: dict[str, str] = {}
+        self.state: OrderedDict[str, str] = OrderedDict()
         self._failed_at: dict[str, float] = {}
-        self._tasks: set[asyncio.Task] = set()
+        self._task: asyncio.Task | None = None
 
     def ready(self, key: str) -> bool:
-        return self.state.get(key) == "ready"
+        if self.state.get(key) != "ready":
+            return False
+        self.state.move_to_end(key)
+        return True
 
-    def start(self, client, key: str, volume: str, params: dict) -> None:
+    @property
+    def running(self) -> bool:
+        return self._task is not None and not self._task.done()
+
+    def start(self, client, key: str, volume: str, params: dict) -> bool:
+        """Calibrate ``key``'s scene in the background unless known, recently failed, or
+        another calibration is running; True if one was started."""
         st = self.state.get(key)
-        if st in ("pending", "ready") or (st == "failed" and time.monotonic() - self._failed_at[key] < self.RETRY_S):
-            return
-        self.state[key] = "pending"
+        if self.running or st in ("pending", "ready") or (
+                st == "failed" and time.monotonic() - self._failed_at.get(key, 0.0) < self.RETRY_S):
+            return False
+        self._set(key, "pending")
         scene = {k: params[k] for k in SCENE_FIELDS if k in params}
-        task = asyncio.get_running_loop().create_task(self._fetch(client, key, volume, scene))
-        self._tasks.add(task)
-        task.add_done_callback(self._tasks.discard)
+        self._task = asyncio.get_running_loop().create_task(self._fetch(client, key, volume, scene))
+        return True
+
+    def _set(self, key: str, st: str) -> None:
+        self.state[key] = st
+        self.state.move_to_end(key)
+        while len(self.state) > self.MAX_SCENES:
+            old, _ = self.state.popitem(last=False)
+            self._failed_at.pop(old, None)
 
     async def _fetch(self, client, key, volume, scene) -> None:
         try:
             await client.quality(volume, scene)
-            self.state[key] = "ready"
+            self._set(key, "ready")
         except Exception as e:  # noqa: BLE001 - busy, gone, invalid: drafts keep the rule
             log.info("background calibration of %s failed: %s", volume, e)
-            self.state[key], self._failed_at[key] = "failed", time.monotonic()
+            self._set(key, "failed")
+            self._failed_at[key] = time.monotonic()
 
 
 class StreamSession:
@@ -179,8 +208,6 @@ class StreamSession:
             header["quality"] = {"budget_ms": DRAFT_BUDGET_MS}
             header["size"] = None
             return "auto"
-        if view.calibrate:
-            self.cal.start(self.client, key, view.volume, header["params"])
         header["params"].update(DRAFT_RULE, sampling=min(DRAFT_RULE["sampling"], header["params"]["sampling"]))
         header["size"] = None
         header.pop("quality", None)
@@ -192,6 +219,8 @@ class StreamSession:
             return await self._error(view.seq, errors)
         header["format"] = "png"  # the render server encodes PNG; JPEG / WebP are transcoded here
         setting = self._draft(view, header) if view.draft else ("auto" if header.get("quality") else "as given")
+        if not view.draft and view.calibrate:  # the scene the user settled on: its drafts get a table
+            self.cal.start(self.client, scene_key(view.volume, header["params"]), view.volume, header["params"])
         try:
             m = await self.client.render(header)
         except RenderServerBusy as e:

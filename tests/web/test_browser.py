@@ -98,10 +98,11 @@ def _artefact_dir(tmp_path):
     return out
 
 
-def _open_viewer(browser, web, query: str = "", init: str | None = None):
-    """The page at ``query``, plus calibrate=false: drafts keep the rule-based setting, no
-    seconds-long background calibration of the head (test_stream tests that path)."""
-    query = (query + "&" if query else "?") + "calibrate=false"
+def _open_viewer(browser, web, query: str = "", init: str | None = None, calibrate: bool = False):
+    """The page at ``query``, plus calibrate=false unless ``calibrate``: drafts keep the
+    rule-based setting, no seconds-long background calibration of the head."""
+    if not calibrate:
+        query = (query + "&" if query else "?") + "calibrate=false"
     page = browser.new_page(viewport={"width": 1200, "height": 900})
     errors = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
@@ -175,6 +176,30 @@ def test_viewer_wheel_zooms_and_double_click_resets(stack, browser):
     page.locator("#frame").dblclick()
     _full_frame_of_last_view(page)
     assert float(page.input_value("[name=zoom]")) == 1 and float(page.input_value("[name=rx]")) == 0
+    assert not errors, errors
+    page.close()
+
+
+def test_viewer_with_calibration_gets_calibrated_drafts_after_a_pause(stack, browser):
+    """The page's default (calibrate on), on the 32^3 phantom: the full frame after the
+    pause starts the scene's background calibration; later drafts of it come from the table."""
+    _, web = stack
+    page, errors = _open_viewer(browser, web, "?volume=ball32&size=64&shading=false", calibrate=True)
+    _full_frame_of_last_view(page)
+    box = page.locator("#frame").bounding_box()
+    x0, y0 = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    drafts = []
+    for _ in range(120):
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        page.mouse.move(x0 + 6, y0)
+        page.mouse.up()
+        _full_frame_of_last_view(page)
+        drafts = [f["setting"] for f in page.evaluate("window.permweb.frames") if f["quality"] == "draft"]
+        if drafts and not drafts[-1].startswith("rule"):
+            break
+        page.wait_for_timeout(500)
+    assert drafts and not drafts[-1].startswith("rule"), drafts[-5:]
     assert not errors, errors
     page.close()
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import io
 import json
+import threading
+import time
 
 import httpx
 import pytest
@@ -101,12 +103,55 @@ def test_draft_is_the_cheap_rule_until_the_table_exists_then_calibrated(stack, p
         seq = iter(range(3, 10 ** 6))
 
         def calibrated_draft():
+            # a full frame asks for the table (ignored while another calibration of this web tier runs)
+            ws.send(json.dumps({"seq": next(seq), "volume": vol, "tf": "grey", "size": 16}))
+            _next(ws)
             ws.send(json.dumps({"seq": next(seq), "volume": vol, "draft": True, "tf": "grey"}))
             meta, _ = _next(ws)
             return meta if meta["quality"] == "draft" and meta["setting"] != DRAFT_RULE_LABEL else None
 
-        meta = wait_until(calibrated_draft, 30, "a draft from the calibration table", interval=0.1)
+        meta = wait_until(calibrated_draft, 60, "a draft from the calibration table", interval=0.1)
         assert meta["render_ms"] > 0
+
+
+def _ramp(i: int) -> list:
+    """A custom tf (what the page sends for an opacity-slider value): a new scene per ``i``."""
+    return [[0.0, 0, 0, 0, 0], [1.0, 1, 1, 1, round(0.2 + 0.01 * i, 3)]]
+
+
+def test_slider_drafts_start_no_calibration_and_full_frames_one_at_a_time(stack):
+    """A dragged opacity slider sends a new tf (a new scene) per value: its drafts start no
+    background calibration; a burst of full frames of new scenes runs at most one at a time."""
+    rs, web = stack
+    vol = "ball32"
+    wait_until(lambda: rs.status()["calibrations"]["running"] == 0, 300, "earlier calibrations to end")
+    cached = rs.status()["calibrations"]["cached"]
+    most, stop = [0], threading.Event()
+
+    def watch():
+        while not stop.is_set():
+            most[0] = max(most[0], rs.status()["calibrations"]["running"])
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        with _ws(web) as ws:
+            for i in range(12):
+                ws.send(json.dumps({"seq": i + 1, "volume": vol, "draft": True, "tf": _ramp(i)}))
+                meta, _ = _next(ws)
+                assert meta["type"] == "frame" and meta["setting"] == DRAFT_RULE_LABEL, meta
+            time.sleep(0.3)
+            assert most[0] == 0 and rs.status()["calibrations"]["cached"] == cached, "a draft started a calibration"
+            for i in range(12):  # full frames of new scenes, sent at once: the first starts one
+                ws.send(json.dumps({"seq": 100 + i, "volume": vol, "size": 16, "tf": _ramp(100 + i)}))
+            while _next(ws)[0]["seq"] != 111:
+                pass
+        wait_until(lambda: rs.status()["calibrations"]["running"] == 0, 300, "the calibration to end")
+    finally:
+        stop.set()
+        watcher.join()
+    assert most[0] <= 1 and rs.status()["calibrations"]["cached"] > cached, (most, cached)
 
 
 def test_zoom_and_fit_are_in_the_api_schema_and_the_form(stack):
