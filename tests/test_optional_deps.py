@@ -47,6 +47,13 @@ def test_missing_dependency_fails_in_ci_and_skips_elsewhere(tmp_path, ci):
 
 
 def test_browser_and_dask_tests_use_the_rule():
-    for f in ("tests/web/test_browser.py", "tests/server/test_distributed.py"):
+    for f in ("tests/web/test_browser.py", "tests/server/test_distributed.py", "tests/web/test_stream.py"):
         src = (ROOT / f).read_text()
         assert "require(" in src and "skipif" not in src and "importorskip" not in src, f
+
+
+def test_no_test_skips_a_missing_dependency_on_its_own():
+    """pytest.importorskip skips under CI=true too: every optional import goes through require."""
+    bad = [str(f.relative_to(ROOT)) for f in (ROOT / "tests").rglob("*.py")
+           if f.name != "test_optional_deps.py" and "importorskip(" in f.read_text()]
+    assert not bad, bad

@@ -13,13 +13,21 @@ import pytest
 from PIL import Image
 
 from server.testing import SLOW, wait_until
+from tests.conftest import importable, require
 from web.stream import DRAFT_RULE_LABEL
 
-websockets_sync = pytest.importorskip("websockets.sync.client")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _websockets_available():
+    """A dependency of the project (pyproject); missing it fails under CI=true (tests.conftest.require)."""
+    require(importable("websockets.sync.client"), "the websockets package", ".venv/bin/pip install -e .")
 
 
 def _ws(web):
-    return websockets_sync.connect(web.url.replace("http://", "ws://") + "/api/v1/stream", max_size=2 ** 24,
+    from websockets.sync.client import connect
+
+    return connect(web.url.replace("http://", "ws://") + "/api/v1/stream", max_size=2 ** 24,
                                    open_timeout=30)
 
 
