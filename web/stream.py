@@ -13,7 +13,8 @@ Protocol (JSON text messages from the client, JSON + binary from the server):
              "stages", "native", "server_ms", "queue_ms", "encode_ms", "bytes", "format",
              "received", "rendered", "dropped"} followed by one binary message: the image.
             {"type": "error", "seq", "detail": [{field, msg, allowed?}], "message"}: the
-             view was invalid (the same items as a 422 of the HTTP API); the session goes on.
+             view was invalid (the same items as a 422 of the HTTP API), or not a JSON text
+             message (a binary one, seq null); the session goes on.
             {"type": "busy", "seq", "retry_after", "message"}: the render server is full;
              the client retries (the page says "busy, retrying").
             {"type": "failed", "seq", "status", "detail"}: any other render failure.
@@ -167,7 +168,15 @@ class StreamSession:
 
     async def _receive_loop(self) -> None:
         while True:
-            text = await self.ws.receive_text()
+            msg = await self.ws.receive()
+            if msg["type"] == "websocket.disconnect":
+                raise WebSocketDisconnect(msg.get("code", 1000))
+            text = msg.get("text")
+            if text is None:  # a binary message: views are JSON text
+                problem = f"a view is a JSON text message, not a binary one ({len(msg.get('bytes') or b'')} bytes)"
+                await self._send({"type": "error", "seq": None, "detail": [field_error(None, problem, where="body")],
+                                  "message": problem})
+                continue
             try:
                 data = json.loads(text)
                 if not isinstance(data, dict):

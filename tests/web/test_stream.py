@@ -66,6 +66,17 @@ def test_a_bad_view_is_an_error_naming_the_field_and_the_session_goes_on(stack, 
         assert meta["type"] == "frame" and meta["seq"] == 2 and data
 
 
+def test_a_binary_message_is_an_error_and_the_session_goes_on(stack):
+    _, web = stack
+    with _ws(web) as ws:
+        ws.send(b"\x00\x01 not a view")
+        meta, _ = _next(ws)
+        assert meta["type"] == "error" and meta["seq"] is None and "binary" in meta["message"], meta
+        ws.send(json.dumps({"seq": 1, "size": 32}))
+        meta, data = _next(ws)
+        assert meta["type"] == "frame" and meta["seq"] == 1 and data
+
+
 def test_newest_view_wins_and_superseded_views_are_dropped(stack):
     """While a slow frame renders, ten views arrive: only the last is rendered, in order."""
     rs, web = stack
