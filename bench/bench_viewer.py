@@ -42,9 +42,8 @@ sys.path.insert(0, str(ROOT))
 
 from bench.machine import code_version, describe, describe_load  # noqa: E402
 from server.testing import running_stack  # noqa: E402
-from web.stream import DRAFT_BUDGET_MS  # noqa: E402
+from web.stream import DRAFT_BUDGET_MS, REFINE_MS  # noqa: E402
 
-REFINE_MS = 150.0  # web/static/viewer.js REFINE_MS
 SCENES = {
     "mri_head": {"volume": "mri_head", "rx": 90, "tf": "mri_head", "shading": True, "size": 256},
     "phantom256": {"volume": "phantom256", "rx": 20, "tf": "grey", "shading": True, "size": 256},
@@ -65,7 +64,7 @@ async def drag(url: str, scene: dict, views: int, hz: float, mode: str) -> dict:
     arrived: dict[int, tuple[float, dict]] = {}
     async with websockets.connect(url, max_size=2 ** 24) as ws:
         # one full frame first: the scene's PPS (classification, gradients) is cached, as in a session
-        await ws.send(json.dumps({**scene, "seq": 0}))
+        await ws.send(json.dumps({**scene, "seq": 0, "calibrate": mode == "draft+cal"}))
         await ws.recv(), await ws.recv()
         base = 0  # drag view i travels as seq base + i
         if mode == "draft+cal":  # until the web tier has fetched the (already calibrated) table

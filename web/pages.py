@@ -14,6 +14,7 @@ static/turntable.js makes the turntable GIF.
 from __future__ import annotations
 
 import html
+import json
 import typing
 from importlib import resources
 from string import Template
@@ -25,7 +26,9 @@ from fastapi.responses import HTMLResponse
 from web.api.deps import ClientDep, SettingsDep
 from web.client import RenderServerUnavailable
 from web.form import ADVANCED, LABELS, PLACEHOLDERS
+from renderer.params import PARAM_RANGES
 from web.models import RenderRequest
+from web.stream import DRAFT_RULE, DRAFT_RULE_LABEL, REFINE_MS
 
 router = APIRouter(include_in_schema=False)
 
@@ -86,6 +89,15 @@ def control(name: str, info, value, volumes: list[str] | None = None) -> str:
             f'{placeholder} {data}></label>')
 
 
+def viewer_config() -> dict:
+    """What static/viewer.js takes from the registries and web/stream.py rather than typing
+    it again: the zoom range, the pause before the full frame, the draft rule (its HTTP
+    fallback renders the stream's rule itself)."""
+    lo, hi, _ = PARAM_RANGES["zoom"]
+    return {"zoom_min": lo, "zoom_max": hi, "refine_ms": REFINE_MS, "draft_rule": DRAFT_RULE,
+            "draft_rule_label": DRAFT_RULE_LABEL}
+
+
 def render_form(volumes: list[str], notice: str = "") -> str:
     main, advanced = [], []
     for name, info in RenderRequest.model_fields.items():
@@ -97,6 +109,7 @@ def render_form(volumes: list[str], notice: str = "") -> str:
         controls="\n      ".join(main),
         advanced="\n        ".join(advanced),
         notice=f'<p class="notice">{html.escape(notice)}</p>' if notice else "",
+        viewer_config=json.dumps(viewer_config()).replace("<", "\\u003c"),
     )
 
 

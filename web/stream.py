@@ -57,6 +57,10 @@ from web.models import RenderBody
 log = logging.getLogger("permweb.stream")
 
 STREAM_FORMATS = ("png", "jpeg", "webp")
+#: The page's pause (ms) after the last movement before it asks for the full frame (the
+#: scene the user settled on: the one worth a calibration).  web/pages.py hands it and the
+#: rule below to web/static/viewer.js, bench/bench_viewer.py plays it.
+REFINE_MS = 150
 #: The rule-based cheap setting of a draft (before a calibration table exists).
 DRAFT_RULE = {"filter": "zoh", "sampling": 0.5}
 DRAFT_RULE_LABEL = "rule: zoh, sampling 0.5, native size"
@@ -70,7 +74,8 @@ StreamView = create_model(
     __doc__="A view message of /api/v1/stream: the render fields plus the stream's own.",
     seq=(int, Field(0, ge=0, description="the client's sequence number, echoed by the frame")),
     draft=(bool, Field(False, description="render the cheap draft setting (during a drag)")),
-    calibrate=(bool, Field(True, description="full frames: calibrate the scene for the drafts' quality=auto in the background")),
+    calibrate=(bool, Field(True, description="drafts from the scene's quality=auto table, which a full frame "
+                                              "has calibrated in the background; false: drafts keep the rule")),
     format=(Literal[STREAM_FORMATS], Field("png", description="png, jpeg or webp")),
 )
 
@@ -213,7 +218,7 @@ class StreamSession:
     def _draft(self, view, header: dict) -> str:
         """Turn ``header`` into the draft's; the setting's label ("auto" when calibrated)."""
         key = scene_key(view.volume, header["params"])
-        if self.cal.ready(key):
+        if view.calibrate and self.cal.ready(key):
             header["quality"] = {"budget_ms": DRAFT_BUDGET_MS}
             header["size"] = None
             return "auto"

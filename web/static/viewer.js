@@ -19,7 +19,10 @@
   const wlOn = document.getElementById("wl-on");
   const wlCenter = document.getElementById("wl-center");
   const wlWidth = document.getElementById("wl-width");
-  const REFINE_MS = 150, DEG_PER_PX = 0.5, KEY_STEP_DEG = 5, ZOOM_MIN = 0.25, ZOOM_MAX = 16;
+  // from Python (web/pages.py viewer_config): the zoom registry range, the pause, the draft rule
+  const CONFIG = JSON.parse(document.getElementById("viewer-config").textContent);
+  const REFINE_MS = CONFIG.refine_ms, ZOOM_MIN = CONFIG.zoom_min, ZOOM_MAX = CONFIG.zoom_max;
+  const DEG_PER_PX = 0.5, KEY_STEP_DEG = 5;
   const PAGE_KEYS = ["opacity", "encoding"];  // view state of the page beyond the form's fields
   const state = { frames: [], arrived: [], shown: -1, errorSeq: 0, seq: 0, last: null, inflight: null, queued: null, transport: "websocket", volumes: {} };
   window.permweb = state;
@@ -166,7 +169,11 @@
     const body = Object.assign({}, v);
     const meta = { type: "frame", seq: v.seq, quality: v.draft ? "draft" : "full", transport: "http" };
     delete body.seq; delete body.draft; delete body.calibrate; body.format = "png";
-    if (v.draft) { body.filter = "zoh"; body.sampling = Math.min(0.5, body.sampling || 1); delete body.size; meta.setting = "rule: zoh, sampling 0.5, native size"; }
+    if (v.draft) {  // the stream's rule (web/stream.py DRAFT_RULE), sampling never raised
+      const rule = CONFIG.draft_rule;
+      Object.assign(body, rule, { sampling: Math.min(rule.sampling, body.sampling || 1) });
+      delete body.size; meta.setting = CONFIG.draft_rule_label;
+    }
     else meta.setting = "as given";
     try {
       const r = await fetch("/api/v1/render", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
