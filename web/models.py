@@ -212,6 +212,12 @@ SceneQuery: type[_Base] = create_model("SceneQuery", __base__=_SceneBase,
                                        **_scene_fields())
 
 
+#: Ranges (min, max, min_exclusive) of fields that routes add to the render fields (the
+#: turntable's frames, duration_ms): registered by the route that declares them, so its 422
+#: names the range like the render fields' do.
+ROUTE_RANGES: dict[str, tuple[float, float, bool]] = {}
+
+
 def allowed_values(name: str):
     """What a field accepts, for error messages and the form: a list of choices, a range
     dict {min, max, min_exclusive}, or None."""
@@ -225,8 +231,8 @@ def allowed_values(name: str):
         return {"min": 0, "max": None, "min_exclusive": True}
     if name == "size":
         return {"min": MIN_SIZE, "max": MAX_SIZE, "min_exclusive": False}
-    if name in PARAM_RANGES:
-        lo, hi, ex = PARAM_RANGES[name]
+    if name in PARAM_RANGES or name in ROUTE_RANGES:
+        lo, hi, ex = PARAM_RANGES.get(name) or ROUTE_RANGES[name]
         return {"min": lo, "max": hi, "min_exclusive": ex}
     f = RenderRequest.model_fields.get(name)
     if f is not None and f.annotation is bool:

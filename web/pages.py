@@ -27,7 +27,8 @@ from web.api.deps import ClientDep, SettingsDep
 from web.client import RenderServerUnavailable
 from web.form import ADVANCED, LABELS, PLACEHOLDERS
 from renderer.params import PARAM_RANGES
-from web.models import RenderRequest
+from web.api.routes import turntable  # noqa: F401 - registers the turntable's ranges
+from web.models import ROUTE_RANGES, RenderRequest
 from web.stream import DRAFT_RULE, DRAFT_RULE_LABEL, REFINE_MS
 
 router = APIRouter(include_in_schema=False)
@@ -109,6 +110,7 @@ def render_form(volumes: list[str], notice: str = "") -> str:
         controls="\n      ".join(main),
         advanced="\n        ".join(advanced),
         notice=f'<p class="notice">{html.escape(notice)}</p>' if notice else "",
+        tt_min_frames=ROUTE_RANGES["frames"][0], tt_max_frames=ROUTE_RANGES["frames"][1],
         viewer_config=json.dumps(viewer_config()).replace("<", "\\u003c"),
     )
 

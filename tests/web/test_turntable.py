@@ -1,10 +1,11 @@
 """GET /api/v1/turntable against the real stack: a looping GIF of N frames, each a render of
-the view turned by 360 i / N about the axis; the frame bound is a 400 naming it; progress."""
+the view turned by 360 i / N about the axis; the frame bound is a 422 naming it; progress."""
 
 from __future__ import annotations
 
 import io
 import threading
+import typing
 
 import httpx
 import numpy as np
@@ -45,12 +46,27 @@ def test_extent_frames_are_centred_on_one_canvas():
     assert (f[:, 2:8] == 200).all() and (f[:, :2] == 0).all() and (f[:, 8:] == 0).all()
 
 
-def test_too_many_frames_is_a_400_naming_the_bound(stack):
+def test_frames_out_of_range_is_a_422_naming_the_field_and_its_range_like_size(stack):
     _, web = stack
-    r = httpx.get(f"{web.url}/api/v1/turntable", params={"frames": MAX_FRAMES + 1}, timeout=30)
-    assert r.status_code == 400 and r.json()["field"] == "frames" and str(MAX_FRAMES) in r.json()["detail"]
+    size = httpx.get(f"{web.url}/api/v1/render", params={"size": 99999}, timeout=30)
+    for frames in (MAX_FRAMES + 1, 1):
+        r = httpx.get(f"{web.url}/api/v1/turntable", params={"frames": frames}, timeout=30)
+        assert r.status_code == size.status_code == 422, r.text
+        item = r.json()["detail"][0]
+        assert item["field"] == "frames" and item["allowed"] == {"min": 2, "max": MAX_FRAMES, "min_exclusive": False}
+        assert set(item) == set(size.json()["detail"][0]) and "frames" in r.json()["message"]
     r = httpx.get(f"{web.url}/api/v1/turntable", params={"frames": 4, "axis": "w"}, timeout=30)
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "axis"
+
+
+def test_turntable_fit_is_the_registry_field_with_its_own_default():
+    from renderer.view import FITS
+    from web.api.routes.turntable import TurntableQuery
+    from web.models import RenderRequest
+
+    f = TurntableQuery.model_fields["fit"]
+    assert f.annotation is RenderRequest.model_fields["fit"].annotation and typing.get_args(f.annotation) == FITS
+    assert f.default == "sphere"
 
 
 def test_progress_counts_the_frames_of_a_job(stack):

@@ -28,3 +28,9 @@ def test_viewer_js_and_the_bench_do_not_repeat_them():
         assert not re.search(copy, js), copy
     bench = (ROOT / "bench/bench_viewer.py").read_text()
     assert not re.search(r"^REFINE_MS\s*=", bench, re.M) and "REFINE_MS" in bench
+
+
+def test_the_turntable_frames_input_has_the_route_bound():
+    from web.api.routes.turntable import MAX_FRAMES
+
+    assert re.search(rf'id="tt-frames" min="2" max="{MAX_FRAMES}"', render_form(["mri_head"]))

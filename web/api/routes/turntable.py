@@ -1,7 +1,8 @@
 """GET /api/v1/turntable: a looping animated GIF of the volume turning about one axis.
 
 Takes every field of GET /api/v1/render (the start view and the scene) plus ``frames``
-(2..:data:`MAX_FRAMES`; more is a 400 saying the bound), ``fit`` (default sphere here: one
+(2..:data:`MAX_FRAMES`; outside is a 422 naming the field and its range, like the render
+fields'), ``fit`` (default sphere here: one
 screen box for every angle, so the picture keeps its size and scale), ``axis`` (x, y or z: frame i adds
 ``360 i / frames`` degrees to that angle), ``duration_ms`` (per frame) and ``job`` (an id
 of the caller's choosing; GET /api/v1/turntable/progress/{job} then says how many frames
@@ -25,12 +26,11 @@ from fastapi.responses import JSONResponse
 from PIL import Image
 from pydantic import Field, create_model
 
-from renderer.view import FITS
 from web.api.deps import ClientDep, SettingsDep
 from web.api.routes.render import render_header, until_disconnected
 from web.client import RenderServerBusy
 from web.errors import unprocessable
-from web.models import RenderRequest
+from web.models import ROUTE_RANGES, RenderRequest
 
 router = APIRouter(tags=["turntable"])
 
@@ -38,15 +38,19 @@ MAX_FRAMES = 120
 BUSY_RETRIES = 20
 #: How long a finished job's progress stays (app.state.turntable_progress: id -> [done, frames, finished at]).
 PROGRESS_KEPT_S = 300.0
+ROUTE_RANGES.update(frames=(2, MAX_FRAMES, False), duration_ms=(20, 1000, False))
 
 TurntableQuery = create_model(
     "TurntableQuery", __base__=RenderRequest,
     __doc__="A turntable: the render fields (start view, scene) plus frames, axis, duration and a job id.",
-    frames=(int, Field(36, ge=2, description=f"number of frames, 2..{MAX_FRAMES}")),
+    frames=(int, Field(36, ge=ROUTE_RANGES["frames"][0], le=ROUTE_RANGES["frames"][1],
+                       description=f"number of frames, 2..{MAX_FRAMES} (one GIF, rendered while you wait)")),
     axis=(Literal["x", "y", "z"], Field("y", description="the angle that turns: rx, ry or rz")),
-    duration_ms=(int, Field(80, ge=20, le=1000, description="display time of each frame in ms")),
-    fit=(Literal[FITS], Field("sphere", description="framing; sphere (the default here) keeps one box for "
-                              "every frame, extent frames are centred on the largest")),
+    duration_ms=(int, Field(80, ge=ROUTE_RANGES["duration_ms"][0], le=ROUTE_RANGES["duration_ms"][1],
+                            description="display time of each frame in ms")),
+    # the render field's type (renderer.view.FITS through the registry), another default
+    fit=(RenderRequest.model_fields["fit"].annotation, Field("sphere", description="framing; sphere (the default "
+         "here) keeps one box for every frame, extent frames are centred on the largest")),
     job=(str | None, Field(None, max_length=64, pattern=r"^[A-Za-z0-9_-]+$",
                            description="an id for GET /api/v1/turntable/progress/{job}")),
 )
@@ -91,14 +95,10 @@ def assemble_gif(pngs: list[bytes], duration_ms: int) -> bytes:
 
 @router.get("/turntable", response_class=Response, summary="Looping animated GIF of the volume turning",
             responses={200: {"content": {"image/gif": {}}, "description": "the animated GIF"},
-                       400: {"description": f"more than {MAX_FRAMES} frames"}, 404: {"description": "unknown volume"},
+                       404: {"description": "unknown volume"},
                        422: {"description": "a parameter is invalid"}, 503: {"description": "render server busy"},
                        504: {"description": "a frame took longer than the render server's limit"}})
 async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], client: ClientDep, settings: SettingsDep):
-    if q.frames > MAX_FRAMES:
-        return JSONResponse(status_code=400, content={
-            "detail": f"frames must be at most {MAX_FRAMES} (one GIF, rendered while you wait), got {q.frames}",
-            "field": "frames", "allowed": {"min": 2, "max": MAX_FRAMES, "min_exclusive": False}})
     header, errors = render_header(q, settings, "query")
     if errors:
         return unprocessable(errors)
