@@ -33,6 +33,7 @@ from web.api.main import api_router
 from web.admission import Admission, Admit
 from web.api.routes import health
 from web.client import RenderClient, RenderServerUnavailable
+from web.api.routes.turntable import TurntableJobs
 from web.stream import Calibrations
 
 log = logging.getLogger("permweb.web")
@@ -65,7 +66,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.client = RenderClient(settings.render_address, timeout=settings.client_timeout)
     app.state.calibrations = Calibrations()  # the stream's drafts: scenes with a quality table
-    app.state.turntable_progress = {}  # turntable job id -> [done, frames, finished at]
+    app.state.turntable_progress = TurntableJobs()  # turntable job id -> progress, bounded
     app.state.storage = Storage(settings.data_root, max_bytes=settings.max_upload_bytes)
     errors.install(app)
     app.state.admission = Admission(app.state.client, settings.retry_after)

@@ -80,5 +80,29 @@ def test_progress_counts_the_frames_of_a_job(stack):
     t.join(300)
     p = httpx.get(f"{web.url}/api/v1/turntable/progress/abc-1", timeout=10).json()
     assert p == {"job": "abc-1", "done": 6, "frames": 6, "finished": True}
-    assert result["r"].status_code == 200
+    assert result["r"].status_code == 200 and result["r"].headers["X-Turntable-Job"] == "abc-1"
     assert httpx.get(f"{web.url}/api/v1/turntable/progress/nope", timeout=10).status_code == 404
+
+
+def test_a_job_id_is_one_clients_and_the_progress_table_is_bounded():
+    from web.api.routes.turntable import TurntableJobs
+
+    jobs = TurntableJobs()
+    a = jobs.start("same", 4)
+    assert a is not None and jobs.start("same", 4) is None  # a second client with a running job's id: refused
+    a[2] = 0.0  # finished
+    assert jobs.start("same", 6) == [0, 6, None]  # a finished id may be reused
+    for i in range(TurntableJobs.MAX_JOBS + 10):
+        jobs.start(f"j{i}", 2)
+    assert len(jobs.table) == TurntableJobs.MAX_JOBS and jobs.get("j0") is None
+    assert jobs.get(f"j{TurntableJobs.MAX_JOBS + 9}") == [0, 2, None]
+
+
+def test_without_a_job_id_the_server_names_a_uuid4(stack):
+    import uuid
+
+    _, web = stack
+    r = httpx.get(f"{web.url}/api/v1/turntable", params={"frames": 2, "size": 16, "volume": "ball32"}, timeout=300)
+    assert r.status_code == 200 and uuid.UUID(r.headers["X-Turntable-Job"]).version == 4
+    p = httpx.get(f"{web.url}/api/v1/turntable/progress/{r.headers['X-Turntable-Job']}", timeout=10).json()
+    assert p["done"] == 2 and p["finished"]

@@ -8,12 +8,20 @@
   const link = document.getElementById("tt-download");
   const preview = document.getElementById("tt-preview");
 
+  function uuid4() {  // crypto.randomUUID needs a secure context; getRandomValues does not
+    if (crypto.randomUUID) return crypto.randomUUID();
+    const b = crypto.getRandomValues(new Uint8Array(16));
+    b[6] = (b[6] & 0x0f) | 0x40; b[8] = (b[8] & 0x3f) | 0x80;
+    const h = Array.from(b, (x) => x.toString(16).padStart(2, "0")).join("");
+    return `${h.slice(0, 8)}-${h.slice(8, 12)}-${h.slice(12, 16)}-${h.slice(16, 20)}-${h.slice(20)}`;
+  }
+
   button.addEventListener("click", async () => {
     const q = F.params();
     if (q.has("window_center") && q.has("window_width")) q.delete("tf");
     q.delete("format");
     const frames = Number(document.getElementById("tt-frames").value);
-    const job = "tt" + Date.now().toString(36) + Math.random().toString(36).slice(2, 8);
+    const job = uuid4();  // unique across clients: the server refuses an id that is running
     q.set("frames", frames);
     q.set("axis", document.getElementById("tt-axis").value);
     q.set("job", job);

@@ -5,7 +5,8 @@ Takes every field of GET /api/v1/render (the start view and the scene) plus ``fr
 fields'), ``fit`` (default sphere here: one
 screen box for every angle, so the picture keeps its size and scale), ``axis`` (x, y or z: frame i adds
 ``360 i / frames`` degrees to that angle), ``duration_ms`` (per frame) and ``job`` (an id
-of the caller's choosing; GET /api/v1/turntable/progress/{job} then says how many frames
+of the caller's choosing, a uuid4 from the page; one of a job still running is a 409; without
+one the server makes a uuid4, returned in X-Turntable-Job; GET /api/v1/turntable/progress/{job} then says how many frames
 are done, which the page shows).  The frames are submitted to the render server
 concurrently, as many at a time as it has workers, so they render in parallel across
 workers; a BUSY frame is retried after the render server's Retry-After.  A client that
@@ -19,6 +20,8 @@ import asyncio
 import contextlib
 import io
 import time
+import uuid
+from collections import OrderedDict
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request, Response
@@ -36,7 +39,7 @@ router = APIRouter(tags=["turntable"])
 
 MAX_FRAMES = 120
 BUSY_RETRIES = 20
-#: How long a finished job's progress stays (app.state.turntable_progress: id -> [done, frames, finished at]).
+#: How long (s) a finished job's progress stays (:class:`TurntableJobs`).
 PROGRESS_KEPT_S = 300.0
 ROUTE_RANGES.update(frames=(2, MAX_FRAMES, False), duration_ms=(20, 1000, False))
 
@@ -56,12 +59,39 @@ TurntableQuery = create_model(
 )
 
 
-def _progress(request: Request) -> dict:
-    now = time.monotonic()
-    table = request.app.state.turntable_progress
-    for k in [k for k, v in table.items() if v[2] is not None and now - v[2] > PROGRESS_KEPT_S]:
-        del table[k]
-    return table
+class TurntableJobs:
+    """Progress of turntable jobs (``app.state.turntable_progress``): job id -> [done, frames,
+    finished at (monotonic s) or None], oldest first.  A finished job's entry stays
+    :data:`PROGRESS_KEPT_S`; at most :data:`MAX_JOBS` entries are kept (the oldest go first),
+    so callers that never poll cannot grow it.  Ids are the caller's (a uuid4 from the page)
+    or a uuid4 of the server's; an id of a job still running is refused, so two clients
+    cannot share one."""
+
+    MAX_JOBS = 256
+
+    def __init__(self):
+        self.table: OrderedDict[str, list] = OrderedDict()
+
+    def _expire(self) -> None:
+        now = time.monotonic()
+        for k in [k for k, v in self.table.items() if v[2] is not None and now - v[2] > PROGRESS_KEPT_S]:
+            del self.table[k]
+
+    def get(self, job: str) -> list | None:
+        self._expire()
+        return self.table.get(job)
+
+    def start(self, job: str, frames: int) -> list | None:
+        """The new job's entry; None if ``job`` is running."""
+        self._expire()
+        old = self.table.get(job)
+        if old is not None and old[2] is None:
+            return None
+        self.table.pop(job, None)
+        self.table[job] = entry = [0, frames, None]
+        while len(self.table) > self.MAX_JOBS:
+            self.table.popitem(last=False)
+        return entry
 
 
 async def _frame(client, header: dict, slots: asyncio.Semaphore) -> bytes:
@@ -95,7 +125,7 @@ def assemble_gif(pngs: list[bytes], duration_ms: int) -> bytes:
 
 @router.get("/turntable", response_class=Response, summary="Looping animated GIF of the volume turning",
             responses={200: {"content": {"image/gif": {}}, "description": "the animated GIF"},
-                       404: {"description": "unknown volume"},
+                       404: {"description": "unknown volume"}, 409: {"description": "the job id is running"},
                        422: {"description": "a parameter is invalid"}, 503: {"description": "render server busy"},
                        504: {"description": "a frame took longer than the render server's limit"}})
 async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], client: ClientDep, settings: SettingsDep):
@@ -105,10 +135,11 @@ async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], cli
     header["format"] = "png"
     angle = "r" + q.axis
     start = header["params"][angle]
-    progress = _progress(request)
-    entry = [0, q.frames, None]
-    if q.job:
-        progress[q.job] = entry
+    job = q.job or uuid.uuid4().hex
+    entry = request.app.state.turntable_progress.start(job, q.frames)
+    if entry is None:
+        return JSONResponse(status_code=409, content={
+            "detail": f"turntable job {job!r} is running: choose another id (the page uses a uuid4)", "field": "job"})
     workers = max(1, getattr(request.app.state.admission, "workers", 1))
     slots = asyncio.Semaphore(workers)
 
@@ -137,13 +168,13 @@ async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], cli
     gif = await asyncio.to_thread(assemble_gif, list(pngs), q.duration_ms)
     return Response(content=gif, media_type="image/gif", headers={
         "Content-Disposition": f'attachment; filename="turntable-{q.volume}-{q.axis}-{q.frames}.gif"',
-        "X-Frames": str(q.frames), "X-Workers": str(workers), "X-Render-S": f"{render_s:.3f}", "Cache-Control": "no-store"})
+        "X-Frames": str(q.frames), "X-Turntable-Job": job, "X-Workers": str(workers), "X-Render-S": f"{render_s:.3f}", "Cache-Control": "no-store"})
 
 
 @router.get("/turntable/progress/{job}", summary="How many frames of a turntable job are done",
             responses={404: {"description": "no such job (not started, or finished long ago)"}})
 async def turntable_progress(job: str, request: Request):
-    entry = _progress(request).get(job)
+    entry = request.app.state.turntable_progress.get(job)
     if entry is None:
         return JSONResponse(status_code=404, content={"detail": f"no turntable job {job!r} (it may not have started yet)",
                                                       "field": "job"})
