@@ -34,7 +34,7 @@ from web.admission import Admission, Admit
 from web.api.routes import health
 from web.client import RenderClient, RenderServerUnavailable
 from web.api.routes.turntable import TurntableJobs
-from web.stream import Calibrations
+from web.calibration_cache import Calibrations
 
 log = logging.getLogger("permweb.web")
 API_PREFIX = "/api/v1"

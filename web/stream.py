@@ -30,7 +30,7 @@ with budget :data:`DRAFT_BUDGET_MS`; until then the rule :data:`DRAFT_RULE` (zer
 hold, half sampling, i.e. half the image side, and the native size rather than an upscaled
 one).  The table is fetched in the background (server/calibrations.py) when a full frame of
 the scene is asked for, i.e. once the user paused on it; drafts never start one, since
-every value of a dragged opacity or window slider is a new scene (see :class:`Calibrations`).
+every value of a dragged opacity or window slider is a new scene (see :class:`web.calibration_cache.Calibrations`).
 """
 
 from __future__ import annotations
@@ -39,22 +39,19 @@ import asyncio
 import contextlib
 import io
 import json
-import logging
-import time
-from collections import OrderedDict
 from typing import Literal
 
 from fastapi import WebSocket, WebSocketDisconnect
 from PIL import Image
 from pydantic import Field, ValidationError, create_model
 
-from server.scene import SCENE_FIELDS, header_value, scene_key
+from server.scene import header_value, scene_key
 from web.api.routes.render import render_header
+from web.calibration_cache import Calibrations
 from web.client import RenderFailed, RenderServerBusy, RenderServerUnavailable
 from web.errors import describe_errors, field_error, render_failed_response
 from web.models import RenderBody
 
-log = logging.getLogger("permweb.stream")
 
 STREAM_FORMATS = ("png", "jpeg", "webp")
 #: The page's pause (ms) after the last movement before it asks for the full frame (the
@@ -88,65 +85,6 @@ def transcode(png: bytes, fmt: str) -> bytes:
     buf = io.BytesIO()
     img.save(buf, format="JPEG" if fmt == "jpeg" else "WEBP", quality=JPEG_QUALITY)
     return buf.getvalue()
-
-
-class Calibrations:
-    """Scenes this web tier has a calibration table for (``app.state.calibrations``):
-    scene key -> "pending" | "ready" | "failed", least recently used first.
-
-    A calibration costs seconds of a worker (server/calibrations.py), so the stream starts
-    one only for a scene the user settled on (a full frame, not a draft), at most one at a
-    time per web tier: :meth:`start` while one is pending is ignored, not queued (the drafts
-    of that scene keep the rule; its next full frame asks again).  At most
-    :data:`MAX_SCENES` scenes are remembered (LRU), so opacity or window sliders that make
-    a new scene per value cannot grow the state; a failed scene is retried after
-    :data:`RETRY_S` (the render server was busy, or restarted)."""
-
-    RETRY_S = 30.0
-    MAX_SCENES = 32
-
-    def __init__(self):
-        self.state: OrderedDict[str, str] = OrderedDict()
-        self._failed_at: dict[str, float] = {}
-        self._task: asyncio.Task | None = None
-
-    def ready(self, key: str) -> bool:
-        if self.state.get(key) != "ready":
-            return False
-        self.state.move_to_end(key)
-        return True
-
-    @property
-    def running(self) -> bool:
-        return self._task is not None and not self._task.done()
-
-    def start(self, client, key: str, volume: str, params: dict) -> bool:
-        """Calibrate ``key``'s scene in the background unless known, recently failed, or
-        another calibration is running; True if one was started."""
-        st = self.state.get(key)
-        if self.running or st in ("pending", "ready") or (
-                st == "failed" and time.monotonic() - self._failed_at.get(key, 0.0) < self.RETRY_S):
-            return False
-        self._set(key, "pending")
-        scene = {k: params[k] for k in SCENE_FIELDS if k in params}
-        self._task = asyncio.get_running_loop().create_task(self._fetch(client, key, volume, scene))
-        return True
-
-    def _set(self, key: str, st: str) -> None:
-        self.state[key] = st
-        self.state.move_to_end(key)
-        while len(self.state) > self.MAX_SCENES:
-            old, _ = self.state.popitem(last=False)
-            self._failed_at.pop(old, None)
-
-    async def _fetch(self, client, key, volume, scene) -> None:
-        try:
-            await client.quality(volume, scene)
-            self._set(key, "ready")
-        except Exception as e:  # noqa: BLE001 - busy, gone, invalid: drafts keep the rule
-            log.info("background calibration of %s failed: %s", volume, e)
-            self._set(key, "failed")
-            self._failed_at[key] = time.monotonic()
 
 
 class StreamSession:

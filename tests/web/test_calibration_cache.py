@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import asyncio
 
-from web.stream import Calibrations
+from web.calibration_cache import Calibrations
 
 
 class _Client:
