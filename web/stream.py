@@ -61,8 +61,9 @@ REFINE_MS = 150
 #: The rule-based cheap setting of a draft (before a calibration table exists).
 DRAFT_RULE = {"filter": "zoh", "sampling": 0.5}
 DRAFT_RULE_LABEL = "rule: zoh, sampling 0.5, native size"
-#: Frame-time budget of a calibrated draft: 15 frames/s leave 66 ms a frame, of which the
-#: service (queue, encode, socket, browser decode) takes some.
+#: Render-time budget (ms) of a calibrated draft: under the frame interval of a smooth drag,
+#: leaving room for the service around the render (queue, encode, socket, browser decode);
+#: the arithmetic is in docs/performance.md ("Interactive viewer: reading the figures").
 DRAFT_BUDGET_MS = 40.0
 JPEG_QUALITY = 85
 
