@@ -183,8 +183,8 @@ def test_volumes_health_and_docs(stack):
 # ---- failures ----------------------------------------------------------------------------
 
 
-def test_worker_killed_mid_frame_is_replaced_and_the_next_request_succeeds(stack):
-    rs, web = stack
+def test_worker_killed_mid_frame_is_replaced_and_the_next_request_succeeds(own_stack):
+    rs, web = own_stack  # not the shared stack: the replacement worker starts cold
     rs.wait_ready()
     out = {}
 

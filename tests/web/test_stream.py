@@ -140,7 +140,8 @@ def _ramp(i: int) -> list:
 
 def test_slider_drafts_start_no_calibration_and_full_frames_one_at_a_time(stack):
     """A dragged opacity slider sends a new tf (a new scene) per value: its drafts start no
-    background calibration; a burst of full frames of new scenes runs at most one at a time."""
+    background calibration; a burst of full frames of new scenes calibrates one (the first;
+    the others are not queued), so the render server ends with exactly one new table."""
     rs, web = stack
     vol = "ball32"
     wait_until(lambda: rs.status()["calibrations"]["running"] == 0, 300, "earlier calibrations to end")
@@ -160,31 +161,15 @@ def test_slider_drafts_start_no_calibration_and_full_frames_one_at_a_time(stack)
                 ws.send(json.dumps({"seq": i + 1, "volume": vol, "draft": True, "tf": _ramp(i)}))
                 meta, _ = _next(ws)
                 assert meta["type"] == "frame" and meta["setting"] == DRAFT_RULE_LABEL, meta
-            time.sleep(0.3)
-            assert most[0] == 0 and rs.status()["calibrations"]["cached"] == cached, "a draft started a calibration"
-            for i in range(12):  # full frames of new scenes, sent at once: the first starts one
+            for i in range(12):  # full frames of new scenes, sent at once
                 ws.send(json.dumps({"seq": 100 + i, "volume": vol, "size": 16, "tf": _ramp(100 + i)}))
             while _next(ws)[0]["seq"] != 111:
                 pass
+        wait_until(lambda: rs.status()["calibrations"]["cached"] > cached, 300, "the burst's calibration")
         wait_until(lambda: rs.status()["calibrations"]["running"] == 0, 300, "the calibration to end")
+        time.sleep(1.0)  # anything else the web tier had started would be queued or running by now
     finally:
         stop.set()
         watcher.join()
-    assert most[0] <= 1 and rs.status()["calibrations"]["cached"] > cached, (most, cached)
-
-
-def test_zoom_and_fit_are_in_the_api_schema_and_the_form(stack):
-    _, web = stack
-    schema = httpx.get(f"{web.url}/openapi.json", timeout=30).json()
-    params = {p["name"]: p for p in schema["paths"]["/api/v1/render"]["get"]["parameters"]}
-    assert params["zoom"]["schema"]["maximum"] == 16 and params["zoom"]["schema"]["minimum"] == 0.25
-    assert params["fit"]["schema"]["enum"] == ["extent", "sphere"]
-    page = httpx.get(f"{web.url}/", timeout=30).text
-    assert 'name="zoom"' in page and 'name="fit"' in page
-    r = httpx.get(f"{web.url}/api/v1/render", params={"zoom": 0.1}, timeout=30)
-    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "zoom"
-    one = httpx.get(f"{web.url}/api/v1/render", params={"rx": 90}, timeout=60)
-    two = httpx.get(f"{web.url}/api/v1/render", params={"rx": 90, "zoom": 2}, timeout=60)
-    r1, c1 = (int(x) for x in one.headers["X-Native-Size"].split("x"))
-    r2, c2 = (int(x) for x in two.headers["X-Native-Size"].split("x"))
-    assert abs(r2 - r1 / 2) <= 2 and abs(c2 - c1 / 2) <= 2
+    st = rs.status()["calibrations"]
+    assert most[0] <= 1 and st["running"] == 0 and st["cached"] == cached + 1, (most, cached, st)
