@@ -81,7 +81,9 @@ def test_newest_view_wins_and_superseded_views_are_dropped(stack):
     """While a slow frame renders, ten views arrive: only the last is rendered, in order."""
     rs, web = stack
     with _ws(web) as ws:
-        ws.send(json.dumps({"seq": 1, **SLOW, "size": 64}))
+        # a background calibration (another test's full frames start them) would make a worker busy too
+        wait_until(lambda: rs.status()["calibrations"]["running"] == 0, 300, "earlier calibrations to end")
+        ws.send(json.dumps({"seq": 1, **SLOW, "size": 64, "calibrate": False}))
         wait_until(lambda: any(w["state"] == "busy" for w in rs.status()["workers"]), 60, "the slow frame to start")
         for s in range(2, 12):
             ws.send(json.dumps({"seq": s, "ry": 3 * s, "size": 64}))
@@ -133,9 +135,10 @@ def test_draft_is_the_cheap_rule_until_the_table_exists_then_calibrated(stack, p
         assert meta["render_ms"] > 0
 
 
-def _ramp(i: int) -> list:
-    """A custom tf (what the page sends for an opacity-slider value): a new scene per ``i``."""
-    return [[0.0, 0, 0, 0, 0], [1.0, 1, 1, 1, round(0.2 + 0.01 * i, 3)]]
+def _scene(i: int) -> dict:
+    """A new scene per ``i``, as each value of a dragged slider makes one (a preset tf and
+    its own shininess: a custom-points tf did not get a table in this test's runs)."""
+    return {"tf": "grey", "shininess": 2.0 + i}
 
 
 def test_slider_drafts_start_no_calibration_and_full_frames_one_at_a_time(stack):
@@ -158,11 +161,11 @@ def test_slider_drafts_start_no_calibration_and_full_frames_one_at_a_time(stack)
     try:
         with _ws(web) as ws:
             for i in range(12):
-                ws.send(json.dumps({"seq": i + 1, "volume": vol, "draft": True, "tf": _ramp(i)}))
+                ws.send(json.dumps({"seq": i + 1, "volume": vol, "draft": True, **_scene(i)}))
                 meta, _ = _next(ws)
                 assert meta["type"] == "frame" and meta["setting"] == DRAFT_RULE_LABEL, meta
             for i in range(12):  # full frames of new scenes, sent at once
-                ws.send(json.dumps({"seq": 100 + i, "volume": vol, "size": 16, "tf": _ramp(100 + i)}))
+                ws.send(json.dumps({"seq": 100 + i, "volume": vol, "size": 16, **_scene(100 + i)}))
             while _next(ws)[0]["seq"] != 111:
                 pass
         wait_until(lambda: rs.status()["calibrations"]["cached"] > cached, 300, "the burst's calibration")
