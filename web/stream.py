@@ -45,6 +45,7 @@ from fastapi import WebSocket, WebSocketDisconnect
 from PIL import Image
 from pydantic import Field, ValidationError, create_model
 
+from renderer.params import DRAFT_SAMPLING
 from server.scene import header_value, scene_key
 from web.api.routes.render import render_header
 from web.calibration_cache import Calibrations
@@ -59,8 +60,8 @@ STREAM_FORMATS = ("png", "jpeg", "webp")
 #: rule below to web/static/viewer.js, bench/bench_viewer.py plays it.
 REFINE_MS = 150
 #: The rule-based cheap setting of a draft (before a calibration table exists).
-DRAFT_RULE = {"filter": "zoh", "sampling": 0.5}
-DRAFT_RULE_LABEL = "rule: zoh, sampling 0.5, native size"
+DRAFT_RULE = {"filter": "zoh", "sampling": DRAFT_SAMPLING}
+DRAFT_RULE_LABEL = f"rule: zoh, sampling {DRAFT_SAMPLING:g}, native size"
 #: Render-time budget (ms) of a calibrated draft: under the frame interval of a smooth drag,
 #: leaving room for the service around the render (queue, encode, socket, browser decode);
 #: the arithmetic is in docs/performance.md ("Interactive viewer: reading the figures").
