@@ -32,9 +32,11 @@ $(CHROMIUM):
 run: $(STAMP)
 	$(VENV)/bin/permweb serve
 
-# The whole suite, then the JIT-free pass of the kernels on small volumes.
+# numba's cache filled in two processes (tests/prewarm.py), the whole suite, then the
+# JIT-free pass of the kernels on small volumes.
 # pytest's exit code 5 (no tests collected) is a failure like any other non-zero code.
 test: $(STAMP) $(BENCH_STAMP) $(CHROMIUM)
+	$(PY) -m tests.prewarm
 	$(PY) -m pytest -q -p no:cacheprovider --durations=25
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -p no:cacheprovider -m nojit tests/renderer
 
