@@ -20,11 +20,6 @@ import time
 
 import numpy as np
 
-SCENES = [dict(mode="composite", classification=c, shading=s) for c in ("pre", "post") for s in (False, True)] + [
-    dict(mode=m) for m in ("mip", "minip", "average")
-]
-
-
 def _in_process(dtype: str) -> None:
     """Writable volumes of ``dtype``, whole and bricked (the renderer tests' types)."""
     from renderer import bricks
@@ -32,13 +27,15 @@ def _in_process(dtype: str) -> None:
     from renderer.phantoms import shepp_logan
     from renderer.pipeline import render
     from renderer.volume import Volume
+    from server.worker import WARMUP_PATHS, _variants
 
     a = shepp_logan(20)
     vol = Volume((a * 200).astype(dtype) if np.dtype(dtype).kind in "iu" else a.astype(dtype), name="prewarm")
-    for scene in SCENES:
+    for mode, cls, shading in WARMUP_PATHS:
         for filt in ("trilinear", "zoh"):
-            for extra in ({}, {"normals": "exact"}) if scene["mode"] == "composite" else ({},):
-                p = RenderParams(20.0, 30.0, 0.0, filter=filt, tf="mri_head", **scene, **extra)
+            for extra in _variants() if mode == "composite" else ({},):
+                p = RenderParams(20.0, 30.0, 0.0, mode=mode, classification=cls, shading=shading, filter=filt,
+                                 tf="mri_head", **extra)
                 render(vol, p)
                 bricks.render_bricked(vol, p, 8)  # 2 x 2 x 2: bricks cut along x are non-contiguous views
 

@@ -23,6 +23,7 @@ from server.scene import params_from_json
 from server.testing import _terminate, free_port, start_render_server, wait_until
 
 from tests.conftest import importable, require
+from tests.server.dask_hold import hold_worker
 
 TOL = 1e-6  # bricks merged = the frame within 1e-6 with ert 1 (renderer/bricks.py)
 CONNECT_TIMEOUT = 3.0  # PERMWEB_DASK_CONNECT_TIMEOUT of the render server under test
@@ -188,8 +189,6 @@ def test_worker_lost_mid_frame_through_the_service_then_the_next_frame(dask_serv
 
     from server.volumes import load_volume
 
-    from distributed import Event
-
     from server import dask_tasks
 
     vol = load_volume(phantom_path)
@@ -199,16 +198,7 @@ def test_worker_lost_mid_frame_through_the_service_then_the_next_frame(dask_serv
     victim = sorted(pids)[0]
     # deterministic: the victim's one thread is held by a task waiting on an Event, so the
     # service's brick task pinned there queues behind it and the frame cannot end before the kill
-    gate, started = Event("svc-gate", client=client), Event("svc-started", client=client)
-
-    def hold(gate_name, started_name):
-        from distributed import Event
-
-        Event(started_name).set()
-        Event(gate_name).wait(120)
-
-    blocker = client.submit(hold, gate.name, started.name, workers=[victim], allow_other_workers=False, pure=False)
-    assert started.wait(30)
+    blocker, gate = hold_worker(client, victim)
     out = {}
     p0 = {"rx": 20, "ry": 30, "ert": 1.0}
     th = threading.Thread(target=lambda: out.update(m=dask_server.render(name, p0, fmt="npy", timeout=120)))

@@ -8,7 +8,6 @@ import os
 import signal
 import threading
 import time
-import uuid
 
 import numpy as np
 import pytest
@@ -19,6 +18,7 @@ from renderer.view import PERM_MARGIN
 from renderer.volume import Volume
 
 from tests.conftest import importable, require
+from tests.server.dask_hold import hold_worker
 
 #: Each worker's memory_limit here.  The process thresholds (pause / terminate / spill) are
 #: off: they watch the whole process (~150 MB of Python + numba before any data) - what
@@ -195,23 +195,11 @@ def _kill_a_worker_mid_frame(client, dr, name, p):
     distributed.Event, so the frame's brick task pinned there is queued behind it and the
     frame cannot finish before the kill; the kill happens once the scheduler shows that
     brick task processing on the victim.  Returns (result, victim address)."""
-    from distributed import Event
-
     from server import dask_tasks
 
     pids = client.run(os.getpid)
     victim = sorted(pids)[0]
-    tag = uuid.uuid4().hex[:8]
-    gate, started = Event(f"gate-{tag}", client=client), Event(f"started-{tag}", client=client)
-
-    def hold(gate_name, started_name):
-        from distributed import Event
-
-        Event(started_name).set()
-        Event(gate_name).wait(120)
-
-    blocker = client.submit(hold, gate.name, started.name, workers=[victim], allow_other_workers=False, pure=False)
-    assert started.wait(30), "the blocking task did not start on the victim"
+    blocker, gate = hold_worker(client, victim)
     out = {}
     th = threading.Thread(target=lambda: out.update(res=dr.render(name, p)), daemon=True)
     th.start()
@@ -256,8 +244,6 @@ def test_a_frame_widening_bricks_leaves_a_frame_in_flight_its_bricks(client):
     """Frame A waits on a worker (its thread held by an Event-waiting task) while frame B,
     coarser than the placement's ghost, widens every brick: B's new bricks are scattered, A's
     old ones are retired but kept until A is done; both images equal the local render."""
-    from distributed import Event
-
     from server.distributed import DaskRenderer
 
     vol = _vol((40, 40, 40), "cc")
@@ -265,17 +251,7 @@ def test_a_frame_widening_bricks_leaves_a_frame_in_flight_its_bricks(client):
     pl = dr.add_volume(vol)
     old = [f.key for b in pl.bricks for f in b.futures]
     victim = sorted(client.scheduler_info()["workers"])[0]
-    tag = uuid.uuid4().hex[:8]
-    gate, started = Event(f"gate-{tag}", client=client), Event(f"started-{tag}", client=client)
-
-    def hold(gate_name, started_name):
-        from distributed import Event
-
-        Event(started_name).set()
-        Event(gate_name).wait(120)
-
-    blocker = client.submit(hold, gate.name, started.name, workers=[victim], allow_other_workers=False, pure=False)
-    assert started.wait(30)
+    blocker, gate = hold_worker(client, victim)
     pa, pb = RenderParams(30, 20, 10, ert=1.0), RenderParams(-40, 15, 70, ert=1.0, sampling=0.25)
     out = {}
     ta = threading.Thread(target=lambda: out.update(a=dr.render("cc", pa)), daemon=True)
