@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ._kernels import octree as octree_kernel
-from ._kernels import octree_ref
+from ._kernels import octree_ref, readonly
 from ._kernels.raycast import LEAF_EMPTY, LEAF_HOMOGENEOUS, LEAF_SAMPLE
 
 LEAF = 8  # a power of two: the kernel finds leaves by shifting
@@ -158,7 +158,7 @@ def leaf_stats(data4: np.ndarray, backend: str = "numba") -> tuple[np.ndarray, n
     nb = (-(-nz // LEAF), -(-ny // LEAF), -(-nx // LEAF))
     mins = np.empty((*nb, ch), dtype=np.float64)
     maxs = np.empty_like(mins)
-    (octree_kernel if backend == "numba" else octree_ref).leaf_minmax(data4, LEAF, mins, maxs)
+    (octree_kernel if backend == "numba" else octree_ref).leaf_minmax(readonly(data4), LEAF, mins, maxs)
     return mins, maxs
 
 

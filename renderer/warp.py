@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from ._kernels import raycast, raycast_ref
+from ._kernels import raycast, raycast_ref, readonly
 from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
 from . import normals as normals_stage
 from .octree import disabled
@@ -123,7 +123,7 @@ def warp_composite(
     kern = raycast.warp_composite if backend == "numba" else raycast_ref.warp_composite
     if rows and cols:
         kern(
-            data4, np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
+            readonly(data4), np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
             geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
             int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase), grey,
             codes, mags, ntab, mtab, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),

@@ -1,8 +1,7 @@
 """Fill numba's on-disk cache before the suite, in two processes at once.
 
 Most of a cold suite's time is numba compiling the warp kernel once per argument type
-(data dtype, contiguous or brick-view layout, writable or read-only, exact or quantised
-normals), and the suite meets those types one after another in one process.  LLVM compiles
+(data dtype, contiguous or brick-view layout, exact or quantised normals), and the suite meets those types one after another in one process.  LLVM compiles
 on one core, so `make test` first runs this in two processes side by side, each compiling
 half of the types the tests and the render workers use; the tests then load them from the
 cache.  It only renders tiny volumes; a type it misses is compiled by the test that needs
@@ -47,10 +46,22 @@ def _workers(dtype: str) -> None:
     warm_up({"v": _warm_volume(np.dtype(dtype))}, bricks=True)
 
 
-#: Dealt out JOBS[k::2]: two halves of about equal compile time.
+def _accuracy(dtype: str) -> None:
+    """The accuracy report's kernel samples (float64 data and accumulators)."""
+    from renderer.accuracy import kernel_samples
+    from renderer.view import View, make_geometry
+
+    vol = np.random.default_rng(0).random((6, 6, 6)).astype(dtype)
+    for filt in ("trilinear", "zoh"):
+        kernel_samples(vol, make_geometry(vol.shape, View(20.0, 30.0, 0.0)), filt)
+
+
+#: Dealt out JOBS[k::2]: two halves of about equal compile time.  The kernels take every
+#: volume read-only (renderer._kernels.readonly), so the workers' warm-up also covers the
+#: in-process tests' writable volumes; float64 volumes only occur in-process.
 JOBS = [
     (_workers, "float32"), (_workers, "uint8"), (_workers, "uint16"), (_workers, "int16"),
-    (_in_process, "float32"), (_in_process, "uint8"), (_in_process, "uint16"), (_in_process, "float64"),
+    (_in_process, "float64"), (_accuracy, "float64"),
 ]
 
 
