@@ -63,7 +63,7 @@ class Slot:
 
 
 class DaskSupervisor:
-    """The Supervisor interface (start, idle, busy, start_job, broadcast, stop) over a Dask cluster."""
+    """The Supervisor interface (start, idle, holds, busy, start_job, broadcast, add_volume, stop) over a Dask cluster."""
 
     def __init__(self, settings, store, stats: collections.Counter, cores: int, spawn_task):
         self.settings, self.store, self.stats, self.cores = settings, store, stats, cores
@@ -214,6 +214,13 @@ class DaskSupervisor:
             self._task(self._place(name))
         elif mtype == MsgType.DROP_VOLUME:
             self._pool.submit(self._forget, name)
+
+    def add_volume(self, desc: dict) -> None:
+        self.broadcast(MsgType.ADD_VOLUME, desc)
+
+    @staticmethod
+    def holds(w: Slot, name) -> bool:
+        return True  # every slot reaches the whole cluster
 
     async def _place(self, name) -> None:
         try:

@@ -112,7 +112,7 @@ class Ingest:
                 res.close()
                 return _shutting_down()
             self.store.register(res)
-            self.supervisor.broadcast(MsgType.ADD_VOLUME, res.descriptor())
+            self.supervisor.add_volume(res.descriptor())
             self.stats["uploads_added"] += 1
             _log_volume(res, t0)
             return Message(MsgType.VOLUME_ADDED, {"volume": res.describe(), "read_ms": round((time.perf_counter() - t0) * 1e3, 1)})

@@ -169,12 +169,18 @@ class Scheduler:
 
     # ---- dispatch -----------------------------------------------------------------------
 
-    def _next_request(self) -> Request | None:
-        """The first waiting request that can go now: one whose scene is being calibrated by
-        another request waits for that table (the others pass it)."""
+    def _next_request(self, idle: list) -> tuple[Request, list] | None:
+        """The first waiting request that can go now, and the idle workers that can take it:
+        one whose scene is being calibrated by another request waits for that table, and one
+        whose volume no idle worker holds yet (a pioneer is warming up for its dtype:
+        server.supervisor) waits for such a worker; the others pass them."""
         for req in self.queue:
-            if req.qkey is None or req.client_gone() or not self.calibrations.waiting(req.qkey):
-                return req
+            if req.qkey is not None and not req.client_gone() and self.calibrations.waiting(req.qkey):
+                continue
+            name = req.header.get("volume")
+            ws = [w for w in idle if self.supervisor.holds(w, name)]
+            if ws or req.client_gone() or name not in self.store.volumes:
+                return req, ws
         return None
 
     def pump(self) -> None:
@@ -183,9 +189,10 @@ class Scheduler:
             idle = self.supervisor.idle()
             if not idle:
                 return
-            req = self._next_request()
-            if req is None:
+            picked = self._next_request(idle)
+            if picked is None:
                 return
+            req, idle = picked
             self.queue.remove(req)
             if req.client_gone():
                 req.gone = True

@@ -11,7 +11,10 @@ fork the child closes every inherited socket (:func:`after_fork`).
 Staggered start: the first worker warms up alone (compiling any kernel whose numba cache
 is stale and writing the cache); the others are forked when it is ready and then load the
 kernels from the cache in well under a second, instead of W processes compiling the same
-kernels at once on the same cores.
+kernels at once on the same cores.  The same holds for a volume uploaded at run time whose
+dtype no worker has warmed up for: one worker (the pioneer) maps it and warms up alone, the
+others get it when the pioneer answers, and meanwhile they keep rendering the other volumes
+(a request for the new volume waits for a worker that has it: ``Worker.volumes``).
 
 Failures: a worker that dies (its channel reaches EOF) is reaped and replaced, and the
 scheduler decides about the request it was rendering (retried once).  A job running past
@@ -58,6 +61,7 @@ class Worker:
     job_types: tuple[str, ...] = ("frame",)
     timed_out: bool = False
     control: int = 0  # ADD_VOLUME / DROP_VOLUME messages not yet answered (no job meanwhile)
+    volumes: set = field(default_factory=set)  # names mapped at fork or sent ADD_VOLUME on this channel
 
     def info(self) -> dict:
         return {"id": self.wid, "pid": self.pid, "state": self.state, "jobs": self.jobs, "pending_control": self.control,
@@ -79,11 +83,14 @@ class Supervisor:
         self._wid = itertools.count(1)
         self._crash_times: collections.deque[float] = collections.deque(maxlen=10)
         self._task = spawn_task  # runs a coroutine as a task the render server cancels at stop
+        self.warmed: set[str] = set()  # dtypes the workers have warmed up for (numba's cache is filled)
+        self._pioneers: dict[str, tuple[int, dict]] = {}  # volume -> (worker id, descriptor) warming up alone
 
     # ---- spawn --------------------------------------------------------------------------
 
     async def start(self) -> None:
         self.unspawned = self.settings.workers - 1
+        self.warmed = {sv.dtype for sv in self.store.volumes.values()}
         await self.spawn()
         self._task(self._reaper())
 
@@ -102,7 +109,7 @@ class Supervisor:
             worker.run(child_sock, self.store.volumes, threads, self.settings.warmup, bricks=self.settings.split != "frames")
         child_sock.close()
         reader, writer = await asyncio.open_unix_connection(sock=parent_sock, limit=1 << 20)
-        w = Worker(wid, pid, reader, writer)
+        w = Worker(wid, pid, reader, writer, volumes=set(forked))
         self.workers[wid] = w
         self.stats["spawned"] += 1
         # volumes added or dropped between the fork and now never reached this worker
@@ -121,11 +128,48 @@ class Supervisor:
         if w.state == "dead":
             return
         w.control += 1
+        if mtype == MsgType.ADD_VOLUME:
+            w.volumes.add(header["name"])
+        elif mtype == MsgType.DROP_VOLUME:
+            w.volumes.discard(header["name"])
+            self._pioneers.pop(header["name"], None)
         w.writer.writelines(frames(mtype, header))
 
     def broadcast(self, mtype: MsgType, header: dict) -> None:
         for w in list(self.workers.values()):
             self.control(w, mtype, header)
+
+    def add_volume(self, desc: dict) -> None:
+        """Send a newly registered volume (its ``SharedVolume.descriptor()``) to the workers:
+        to all at once if they have warmed up for its dtype, else to one pioneer first."""
+        live = [w for w in self.workers.values() if w.state != "dead"]
+        if not self.settings.warmup or desc["dtype"] in self.warmed or len(live) < 2:
+            self.warmed.add(desc["dtype"])
+            self.broadcast(MsgType.ADD_VOLUME, desc)
+            return
+        pioneer = min(live, key=lambda w: (w.state != "idle", w.control, w.wid))
+        self._pioneers[desc["name"]] = (pioneer.wid, desc)
+        log.info("volume %s: dtype %s is new to the workers; worker %d warms up for it first",
+                 desc["name"], desc["dtype"], pioneer.wid)
+        self.control(pioneer, MsgType.ADD_VOLUME, desc)
+
+    @staticmethod
+    def holds(w: Worker, name) -> bool:
+        """Whether a job for volume ``name`` can go to ``w`` (it was sent the volume)."""
+        return name in w.volumes
+
+    def _release(self, w: Worker, name, shm=None) -> None:
+        """The pioneer ``w`` of ``name`` answered (for block ``shm``) or died: every other
+        worker gets the volume."""
+        wid, desc = self._pioneers.get(name, (None, None))
+        if wid != w.wid or shm not in (None, desc["shm"]):
+            return
+        del self._pioneers[name]
+        self.warmed.add(desc["dtype"])
+        if self._still_loaded(name, desc["shm"]):
+            for other in list(self.workers.values()):
+                if name not in other.volumes:
+                    self.control(other, MsgType.ADD_VOLUME, desc)
 
     # ---- jobs ---------------------------------------------------------------------------
 
@@ -183,6 +227,8 @@ class Supervisor:
                     self._job_finished(w, m)
                 elif m.type in (MsgType.VOLUME_ADDED, MsgType.VOLUME_DROPPED):
                     w.control = max(0, w.control - 1)
+                    if m.type == MsgType.VOLUME_ADDED:
+                        self._release(w, m.header.get("name"), m.header.get("shm"))
                     if m.header.get("missing") and not self._still_loaded(m.header.get("name"), m.header.get("shm")):
                         log.info("worker %d: volume %s was dropped before it could map it", w.wid, m.header.get("name"))
                     elif m.header.get("missing") or m.header.get("error"):
@@ -211,6 +257,8 @@ class Supervisor:
         w.writer.close()
         status = await reap(w.pid)
         req, w.request = w.request, None
+        for name in [n for n, (wid, _) in self._pioneers.items() if wid == w.wid]:
+            self._release(w, name)  # the others warm up themselves (the replacement maps it at fork)
         if not self.closing:
             self.stats["crashed"] += 1
             self._crash_times.append(time.monotonic())

@@ -279,7 +279,8 @@ def add_volume(shared: dict, volumes: dict, desc: dict, warmed: set | None, bric
         if warmed is not None and sv.dtype not in warmed:
             warm = warm_up({name: volumes[name]}, bricks)  # a dtype no loaded volume had: compile / load it now
             warmed.add(sv.dtype)
-        return {"name": name, "ms": round((time.perf_counter() - t0) * 1e3, 3), "warmup_ms": round(warm, 1)}
+        return {"name": name, "shm": desc.get("shm"), "ms": round((time.perf_counter() - t0) * 1e3, 3),
+                "warmup_ms": round(warm, 1)}
     except Exception as e:  # noqa: BLE001 - reported; the parent replaces this worker
         volumes.pop(name, None)
         shared.pop(name, None)
