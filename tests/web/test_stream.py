@@ -135,9 +135,30 @@ def test_draft_is_the_cheap_rule_until_the_table_exists_then_calibrated(stack, p
         assert meta["render_ms"] > 0
 
 
+def test_a_custom_points_scene_gets_its_table_too(stack):
+    """The opacity slider's scenes carry control points, not a preset: a full frame of such
+    a scene calibrates it in the background like a preset's, and its drafts then come from
+    the table (a helper's slider runs had suggested they never did; this holds it)."""
+    _, web = stack
+    tf = [[0.0, 0.0, 0.0, 0.0, 0.0], [0.4, 0.9, 0.7, 0.5, 0.05], [1.0, 1.0, 1.0, 1.0, 0.45]]
+    scene = {"volume": "ball32", "tf": tf, "shininess": 7.0}
+    seq = iter(range(1, 10 ** 6))
+    with _ws(web) as ws:
+        def calibrated_draft():
+            ws.send(json.dumps({"seq": next(seq), **scene, "size": 16}))  # asks for the table (one at a time)
+            _next(ws)
+            ws.send(json.dumps({"seq": next(seq), **scene, "draft": True}))
+            meta, _ = _next(ws)
+            assert meta["type"] == "frame", meta
+            return meta if meta["setting"] != DRAFT_RULE_LABEL else None
+
+        meta = wait_until(calibrated_draft, 300, "a custom-points draft from the calibration table", interval=0.2)
+    assert meta["quality"] == "draft" and meta["render_ms"] > 0
+
+
 def _scene(i: int) -> dict:
     """A new scene per ``i``, as each value of a dragged slider makes one (a preset tf and
-    its own shininess: a custom-points tf did not get a table in this test's runs)."""
+    its own shininess)."""
     return {"tf": "grey", "shininess": 2.0 + i}
 
 
