@@ -23,3 +23,41 @@ def readonly(a):
     v = a.view()
     v.flags.writeable = False
     return v
+
+
+def sources_digest(folder) -> str:
+    """sha256 over the names and bytes of the ``*.py`` files in ``folder`` (a pathlib.Path)."""
+    import hashlib
+
+    return hashlib.sha256(b"".join(p.name.encode() + p.read_bytes() for p in sorted(folder.glob("*.py")))).hexdigest()
+
+
+def follow_sources(*kernels) -> None:
+    """Drop the on-disk numba cache of ``kernels`` when any source of this package changed.
+
+    numba keys a cached kernel to the timestamp of the file that defines it, but the kernels
+    inline device functions of sibling modules (``sampling``, ``shading``): an edit there
+    would leave the cached machine code of the old version in use.  So every cached kernel
+    remembers a digest of all the package's sources next to its cache index and flushes the
+    index when the digest differs.  Without the JIT (``NUMBA_DISABLE_JIT=1``) there is no cache.
+    """
+    from pathlib import Path
+
+    digest = sources_digest(Path(__file__).resolve().parent)
+    for k in kernels:
+        cache = getattr(k, "_cache", None)
+        path = getattr(cache, "_cache_path", None)
+        if path is None:
+            continue
+        stamp = Path(path) / f"{k.__name__}.sources"
+        try:
+            if stamp.read_text() == digest:
+                continue
+        except OSError:
+            pass
+        cache.flush()
+        try:
+            stamp.parent.mkdir(parents=True, exist_ok=True)
+            stamp.write_text(digest)
+        except OSError:
+            pass  # a read-only install: numba's cache is not written there either

@@ -14,8 +14,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from numba import njit, prange
 
+from . import follow_sources
 from .shading import power
 
 Q = 255  # grid points per axis of the unfolded octahedron
@@ -82,3 +84,6 @@ def shading_table(directions, light, ka, kd, ks, shininess, out):
         out[code, 1] = 0.0
     out[FLAT, 0] = ka + kd
     out[FLAT, 1] = 0.0
+
+
+follow_sources(encode, shading_table)

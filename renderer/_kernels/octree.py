@@ -8,7 +8,10 @@ to the array): that is every voxel a trilinear or nearest sample whose point lie
 from __future__ import annotations
 
 import numpy as np
+
 from numba import njit, prange
+
+from . import follow_sources
 
 
 @njit(parallel=True, cache=True)
@@ -34,3 +37,6 @@ def leaf_minmax(data, bsize, mins, maxs):
                                     hi = v
                     mins[bz, by, bx, c] = lo
                     maxs[bz, by, bx, c] = hi
+
+
+follow_sources(leaf_minmax)

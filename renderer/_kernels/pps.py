@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+
 from numba import njit, prange
 
+from . import follow_sources
 from .shading import lut_lookup, shade_factor
 
 
@@ -43,3 +45,6 @@ def shade(classified, grad, light, ka, kd, ks, shininess, out):
                 for c in range(3):
                     v = classified[z, y, x, c] * f + a * spec
                     out[z, y, x, c] = v if v < a else a
+
+
+follow_sources(classify, shade)

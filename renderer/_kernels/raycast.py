@@ -48,6 +48,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from . import follow_sources
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
 
@@ -405,3 +406,5 @@ def warp_composite(
         counts[r, 1] += n_visit
         counts[r, 2] += n_leap
 
+
+follow_sources(warp_composite)

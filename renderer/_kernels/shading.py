@@ -9,7 +9,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from numba import njit
+
+from . import follow_sources
 
 
 @njit(inline="always")
@@ -86,3 +89,6 @@ def value_table(lut, lut_lo, lut_scale, vbase, out):
         out[i, 1] = a * rgba[1]
         out[i, 2] = a * rgba[2]
         out[i, 3] = a
+
+
+follow_sources(value_table)

@@ -119,3 +119,38 @@ def test_power_equals_pow(p):
     got = np.array([power(float(v), p) for v in x])
     want = x**p
     assert np.allclose(got, want, rtol=1e-12, atol=1e-300)
+
+
+class _FakeCache:
+    def __init__(self, path):
+        self._cache_path = str(path)
+        self.flushed = 0
+
+    def flush(self):
+        self.flushed += 1
+
+
+def test_a_cached_kernel_is_flushed_when_any_kernel_source_changes(tmp_path, monkeypatch):
+    """numba keys its cache to the defining file only; renderer._kernels.follow_sources
+    flushes a kernel's cache when any module of the package (inlined device functions)
+    changed, and only then."""
+    import renderer._kernels as kpkg
+
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "raycast.py").write_text("kernel")
+    (src / "sampling.py").write_text("device functions v1")
+    real_digest = kpkg.sources_digest
+    digest = real_digest(src)
+    monkeypatch.setattr(kpkg, "sources_digest", lambda folder: digest)  # the package's folder -> src
+    k = type("K", (), {"__name__": "warp", "_cache": _FakeCache(tmp_path / "cache")})()
+    kpkg.follow_sources(k)
+    assert k._cache.flushed == 1 and (tmp_path / "cache" / "warp.sources").read_text() == digest  # no stamp yet
+    kpkg.follow_sources(k)
+    assert k._cache.flushed == 1  # same sources: the cache stays
+    (src / "sampling.py").write_text("device functions v2")
+    digest = real_digest(src)  # a sibling module changed: another digest ...
+    assert digest != (tmp_path / "cache" / "warp.sources").read_text()
+    kpkg.follow_sources(k)
+    assert k._cache.flushed == 2  # ... so the kernel's cache is flushed
+    kpkg.follow_sources(type("P", (), {"__name__": "plain"})())  # NUMBA_DISABLE_JIT: a plain function, no cache
