@@ -17,26 +17,41 @@ FILTER_ZOH = 0
 FILTER_TRILINEAR = 1
 
 
+# Indices are unsigned (np.uint64): numba adds a negative-index wrap-around (a compare and a
+# select) to every signed array index it cannot prove non-negative, i.e. to every corner's
+# load here; an unsigned index has none.  Unsigned and signed integers must not meet in one
+# expression (numba would compute in float64), hence the explicit constants.
+_U0 = np.uint64(0)
+_U1 = np.uint64(1)
+
+
 @njit(inline="always")
 def _axis(x, n):
-    """Clamp-to-edge cell lookup: (i0, i1, frac) with i0 <= x <= i1 inside [0, n-1]."""
+    """Clamp-to-edge cell lookup: (i0, i1, frac) with i0 <= x <= i1 inside [0, n-1] (uint64)."""
     if x <= 0.0:
-        return 0, 0, 0.0
-    hi = n - 1
-    if x >= hi:
+        return _U0, _U0, 0.0
+    hi = np.uint64(n - 1)
+    if x >= n - 1:
         return hi, hi, 0.0
-    i0 = int(x)  # x > 0 here, so truncation is floor
-    return i0, i0 + 1, x - i0
+    i0 = np.uint64(x)  # x > 0 here, so truncation is floor
+    return i0, i0 + _U1, x - np.float64(i0)
 
 
 @njit(inline="always")
 def _nearest(x, n):
     if x <= 0.0:
-        return 0
-    i = int(x + 0.5)  # x + 0.5 > 0, so truncation is floor
-    if i > n - 1:
-        return n - 1
+        return _U0
+    i = np.uint64(x + 0.5)  # x + 0.5 > 0, so truncation is floor
+    if i > np.uint64(n - 1):
+        return np.uint64(n - 1)
     return i
+
+
+@njit(inline="always")
+def _row(v, vbase):
+    """The value table's row (uint64) of stored integer value ``v``: v - vbase >= 0, as the
+    table starts at the volume's minimum."""
+    return np.uint64(np.int64(v) - vbase)
 
 
 @njit(inline="always")
@@ -123,7 +138,7 @@ def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, 
         iy = _nearest(py, ny)
         iz = _nearest(pz, nz)
         if table_mode == 1:
-            k = int(data[iz, iy, ix, 0]) - vbase
+            k = _row(data[iz, iy, ix, 0], vbase)
             a = np.float64(vtab[k, 3])
             if grey:
                 r = _corner_r(vtab, stab, normals, shade_corners, k, iz, iy, ix)
@@ -146,14 +161,14 @@ def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, 
     w10 = (1.0 - fy) * fz
     w11 = fy * fz
     if table_mode == 1:
-        k000 = int(data[z0, y0, x0, 0]) - vbase
-        k001 = int(data[z0, y0, x1, 0]) - vbase
-        k010 = int(data[z0, y1, x0, 0]) - vbase
-        k011 = int(data[z0, y1, x1, 0]) - vbase
-        k100 = int(data[z1, y0, x0, 0]) - vbase
-        k101 = int(data[z1, y0, x1, 0]) - vbase
-        k110 = int(data[z1, y1, x0, 0]) - vbase
-        k111 = int(data[z1, y1, x1, 0]) - vbase
+        k000 = _row(data[z0, y0, x0, 0], vbase)
+        k001 = _row(data[z0, y0, x1, 0], vbase)
+        k010 = _row(data[z0, y1, x0, 0], vbase)
+        k011 = _row(data[z0, y1, x1, 0], vbase)
+        k100 = _row(data[z1, y0, x0, 0], vbase)
+        k101 = _row(data[z1, y0, x1, 0], vbase)
+        k110 = _row(data[z1, y1, x0, 0], vbase)
+        k111 = _row(data[z1, y1, x1, 0], vbase)
         a = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
                  vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
         if a <= 0.0:
