@@ -15,7 +15,7 @@ import pytest
 from renderer.phantoms import sphere
 from server.protocol import MsgType
 from server.testing import free_port, start_render_server
-from tests.server.readers.test_dicom import make_series
+from tests.server.readers.dicom_series import make_series
 
 
 def permweb(*args, timeout=300, env_extra=None):

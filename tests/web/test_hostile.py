@@ -174,7 +174,7 @@ def test_a_series_of_5000_tiny_dicom_files_gets_a_4xx_and_serving_goes_on(hostil
     import numpy as np
 
     from server.readers.dicom import MIN_SLICE_SIDE
-    from tests.server.readers.test_dicom import write_slice
+    from tests.server.readers.dicom_series import write_slice
 
     rs, web = hostile_stack
     before = [v["name"] for v in httpx.get(web.url + "/api/v1/volumes", timeout=30).json()["volumes"]]

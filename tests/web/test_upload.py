@@ -29,7 +29,7 @@ from renderer.volume import Volume
 from server.protocol import MsgType
 from server.readers import read_volume
 from server.testing import READY_TIMEOUT, SLOW, running_stack, start_render_server, wait_until
-from tests.server.readers.test_dicom import make_series
+from tests.server.readers.dicom_series import make_series
 
 MAX_BYTES = 300_000
 MAX_VOXELS = 40_000

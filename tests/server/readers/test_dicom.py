@@ -1,116 +1,16 @@
-"""server.readers.dicom: series written slice by slice with pydicom (:func:`make_series`, also
-used by the upload and CLI tests), and every rejection."""
+"""server.readers.dicom: series written slice by slice with pydicom
+(tests/server/readers/dicom_series.py), and every rejection."""
 
 from __future__ import annotations
 
 import numpy as np
 import pydicom
 import pytest
-from pydicom.dataset import Dataset, FileMetaDataset
 from pydicom.encaps import encapsulate
-from pydicom.uid import (
-    CTImageStorage,
-    ExplicitVRLittleEndian,
-    HTJ2KLossless,
-    JPEG2000Lossless,
-    JPEGLSLossless,
-    JPEGLSNearLossless,
-    MRImageStorage,
-    generate_uid,
-)
+from pydicom.uid import HTJ2KLossless, JPEG2000Lossless, JPEGLSLossless, JPEGLSNearLossless
 
 from server.readers import VolumeError, read_volume
-
-
-def _rotation(ax_deg, az_deg):
-    a, b = np.radians(ax_deg), np.radians(az_deg)
-    rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
-    rz = np.array([[np.cos(b), -np.sin(b), 0], [np.sin(b), np.cos(b), 0], [0, 0, 1]])
-    return rx @ rz
-
-
-def _ds_str(x):
-    return f"{x:.6f}"
-
-
-def write_slice(
-    path,
-    pixels,
-    *,
-    ipp,
-    iop,
-    ps=(0.7, 0.8),
-    slope=1.0,
-    inter=0.0,
-    modality="CT",
-    series_uid,
-    instance=1,
-    ts=ExplicitVRLittleEndian,
-    pixel_bytes=None,
-):
-    meta = FileMetaDataset()
-    sop_class = CTImageStorage if modality == "CT" else MRImageStorage
-    meta.MediaStorageSOPClassUID = sop_class
-    meta.MediaStorageSOPInstanceUID = generate_uid()
-    meta.TransferSyntaxUID = ts
-    ds = Dataset()
-    ds.file_meta = meta
-    ds.SOPClassUID = sop_class
-    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
-    ds.StudyInstanceUID = "1.2.3.4"
-    ds.SeriesInstanceUID = series_uid
-    ds.Modality = modality
-    ds.InstanceNumber = instance
-    ds.ImagePositionPatient = [_ds_str(x) for x in ipp]
-    ds.ImageOrientationPatient = [_ds_str(x) for x in iop]
-    ds.PixelSpacing = [_ds_str(x) for x in ps]
-    ds.SliceThickness = "2.5"
-    ds.RescaleSlope = _ds_str(slope)
-    ds.RescaleIntercept = _ds_str(inter)
-    ds.Rows, ds.Columns = pixels.shape
-    ds.SamplesPerPixel = 1
-    ds.PhotometricInterpretation = "MONOCHROME2"
-    ds.BitsAllocated = ds.BitsStored = 16
-    ds.HighBit = 15
-    ds.PixelRepresentation = 1 if pixels.dtype.kind == "i" else 0
-    if pixel_bytes is None:
-        ds.PixelData = pixels.tobytes()
-    else:
-        ds.PixelData = pixel_bytes
-        ds["PixelData"].VR = "OB"
-        if ts.is_compressed:
-            ds["PixelData"].is_undefined_length = True
-    ds.save_as(path, enforce_file_format=True)
-
-
-ORDER = (3, 0, 4, 1, 2)  # file name / InstanceNumber of the slice at sorted position k
-STEP = 2.5
-
-
-def make_series(d, *, n=5, shape=(6, 7), modality="CT", slope=0.5, inter=-1024.0, dtype=np.uint16, skip=(), per_slice=None, series_uid="1.2.3.4.5"):
-    """A series with an oblique orientation, shuffled names and InstanceNumbers.
-
-    Returns the expected [z, y, x] volume after rescaling, in order along the normal.
-    """
-    d.mkdir(parents=True, exist_ok=True)
-    R = _rotation(30.0, 20.0)
-    row, col, normal = R[:, 0], R[:, 1], R[:, 2]
-    iop = [*row, *col]
-    origin = np.array([-40.0, 12.5, 100.0])
-    per_slice = per_slice or {}
-    want = []
-    base = np.arange(shape[0] * shape[1]).reshape(shape)
-    for k in range(n):
-        pix = (base + 100 * k + 10).astype(dtype)
-        want.append(pix.astype(np.float64) * slope + inter)
-        if k in skip:
-            continue
-        # the positions run *against* the file names: ORDER maps k to a shuffled label
-        label = ORDER[k % len(ORDER)] + 10 * (k // len(ORDER))
-        kw = dict(ipp=origin + k * STEP * normal, iop=iop, slope=slope, inter=inter, modality=modality, series_uid=series_uid, instance=n - label)
-        kw.update(per_slice.get(k, {}))
-        write_slice(d / f"IM{label:04d}.dcm", pix, **kw)
-    return np.stack(want)
+from tests.server.readers.dicom_series import STEP, rotation, make_series, write_slice
 
 
 def test_dicom_series_sorted_by_position_and_rescaled(tmp_path):
@@ -177,7 +77,7 @@ def test_dicom_duplicate_and_sheared(tmp_path):
     with pytest.raises(VolumeError, match=r"duplicate slice position"):
         read_volume(d)
     e = tmp_path / "tilt"
-    R = _rotation(30.0, 20.0)
+    R = rotation(30.0, 20.0)
     make_series(e, n=3, per_slice={2: {"ipp": np.array([-40.0, 12.5, 100.0]) + 2 * STEP * R[:, 2] + 3.0 * R[:, 1]}})
     with pytest.raises(VolumeError, match=r"not stacked along the slice normal"):
         read_volume(e)
