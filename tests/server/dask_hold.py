@@ -23,3 +23,14 @@ def hold_worker(client, victim: str):
     blocker = client.submit(hold, gate.name, started.name, workers=[victim], allow_other_workers=False, pure=False)
     assert started.wait(30), "the blocking task did not start on the victim"
     return blocker, gate
+
+
+def wait_for_brick_task(client, worker: str, what: str, timeout: float = 30.0) -> None:
+    """Return once the scheduler shows a frame's brick task (key ``permweb-render-*``)
+    processing on ``worker``, i.e. queued behind the held thread; fail naming ``what``."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not any(str(k).startswith("permweb-render-") for k in client.processing([worker]).get(worker, ())):
+        assert time.monotonic() < deadline, f"{what} never reached the held worker"
+        time.sleep(0.01)

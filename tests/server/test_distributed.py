@@ -18,7 +18,7 @@ from renderer.view import PERM_MARGIN
 from renderer.volume import Volume
 
 from tests.conftest import importable, require
-from tests.server.dask_hold import hold_worker
+from tests.server.dask_hold import hold_worker, wait_for_brick_task
 
 #: Each worker's memory_limit here.  The process thresholds (pause / terminate / spill) are
 #: off: they watch the whole process (~150 MB of Python + numba before any data) - what
@@ -203,10 +203,7 @@ def _kill_a_worker_mid_frame(client, dr, name, p):
     out = {}
     th = threading.Thread(target=lambda: out.update(res=dr.render(name, p)), daemon=True)
     th.start()
-    deadline = time.monotonic() + 30
-    while not any(str(k).startswith("permweb-render-") for k in client.processing([victim]).get(victim, ())):
-        assert time.monotonic() < deadline, "the frame's brick task never reached the victim"
-        time.sleep(0.01)
+    wait_for_brick_task(client, victim, "the frame's brick task")
     assert th.is_alive()  # its brick on the victim is queued behind the blocker
     os.kill(pids[victim], signal.SIGKILL)
     th.join(60)
@@ -256,10 +253,7 @@ def test_a_frame_widening_bricks_leaves_a_frame_in_flight_its_bricks(client):
     out = {}
     ta = threading.Thread(target=lambda: out.update(a=dr.render("cc", pa)), daemon=True)
     ta.start()
-    deadline = time.monotonic() + 30
-    while not any(str(k).startswith("permweb-render-") for k in client.processing([victim]).get(victim, ())):
-        assert time.monotonic() < deadline, "frame A's brick task never reached the held worker"
-        time.sleep(0.01)
+    wait_for_brick_task(client, victim, "frame A's brick task")
     tb = threading.Thread(target=lambda: out.update(b=dr.render("cc", pb)), daemon=True)
     tb.start()
     deadline = time.monotonic() + 30
