@@ -121,23 +121,29 @@ def _inverse(d):
 
 
 @njit(inline="always")
-def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
+def _clip(virt_affine, inv_d, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
     """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
-    lies in the box [blo, bhi] (slab method); empty when zs > ze."""
+    lies in the box [blo, bhi] (slab method); empty when zs > ze.  ``inv_d`` (3 floats): 1 / the
+    virtual point's step per screen z along each axis, 0 where the rays run parallel to it.
+
+    Multiplying by the reciprocal instead of dividing moves t by an ulp, never a sample in
+    or out: the callers' boxes are grown (or shrunk) by the margin, which has at least 1/4
+    voxel to spare over the permutation's displacement bound.
+    """
     if blo0 > bhi0 or blo1 > bhi1 or blo2 > bhi2:
         return 1, 0
     for i in range(3):
         q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
-        d = virt_affine[i, 2]
         blo = blo0 if i == 0 else (blo1 if i == 1 else blo2)
         bhi = bhi0 if i == 0 else (bhi1 if i == 1 else bhi2)
-        if abs(d) < 1e-12:
+        idv = inv_d[i]
+        if idv == 0.0:
             if q0 < blo or q0 > bhi:
                 tmin = 1.0
                 tmax = 0.0
         else:
-            t1 = (blo - q0) / d
-            t2 = (bhi - q0) / d
+            t1 = (blo - q0) * idv
+            t2 = (bhi - q0) * idv
             if t1 > t2:
                 t1, t2 = t2, t1
             if t1 > tmin:
@@ -273,6 +279,7 @@ def _row(
     nlev = pyr_dims.shape[0]
     idpx, idpy, idpz = _inverse(inv_affine[0, 2]), _inverse(inv_affine[1, 2]), _inverse(inv_affine[2, 2])
     zmax = ns_z - 1.0
+    inv_d = (_inverse(virt_affine[0, 2]), _inverse(virt_affine[1, 2]), _inverse(virt_affine[2, 2]))
     sy = row0 + r
     n_owned = 0
     n_visit = 0
@@ -280,10 +287,10 @@ def _row(
     for c in range(cols):
         sx = col0 + c
         # the ray's screen z-range where it can own voxels (box grown by the margin) ...
-        z_start, z_end = _clip(virt_affine, sx, sy, lo[0] - margin, lo[1] - margin, lo[2] - margin,
+        z_start, z_end = _clip(virt_affine, inv_d, sx, sy, lo[0] - margin, lo[1] - margin, lo[2] - margin,
                                hi[0] - 1 + margin, hi[1] - 1 + margin, hi[2] - 1 + margin, 0.0, zmax)
         # ... and where it owns every voxel (box shrunk by the margin): no test there
-        zi0, zi1 = _clip(virt_affine, sx, sy, lo[0] + margin, lo[1] + margin, lo[2] + margin,
+        zi0, zi1 = _clip(virt_affine, inv_d, sx, sy, lo[0] + margin, lo[1] + margin, lo[2] + margin,
                          hi[0] - 1 - margin, hi[1] - 1 - margin, hi[2] - 1 - margin, 0.0, zmax)
         acc0 = 0.0
         acc1 = 0.0
