@@ -46,7 +46,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from numba import njit, prange
 
 from . import follow_sources
@@ -121,29 +120,23 @@ def _inverse(d):
 
 
 @njit(inline="always")
-def _clip(virt_affine, inv_d, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
+def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
     """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
-    lies in the box [blo, bhi] (slab method); empty when zs > ze.  ``inv_d`` (3 floats): 1 / the
-    virtual point's step per screen z along each axis, 0 where the rays run parallel to it.
-
-    Multiplying by the reciprocal instead of dividing moves t by an ulp, never a sample in
-    or out: the callers' boxes are grown (or shrunk) by the margin, which has at least 1/4
-    voxel to spare over the permutation's displacement bound.
-    """
+    lies in the box [blo, bhi] (slab method); empty when zs > ze."""
     if blo0 > bhi0 or blo1 > bhi1 or blo2 > bhi2:
         return 1, 0
     for i in range(3):
         q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
+        d = virt_affine[i, 2]
         blo = blo0 if i == 0 else (blo1 if i == 1 else blo2)
         bhi = bhi0 if i == 0 else (bhi1 if i == 1 else bhi2)
-        idv = inv_d[i]
-        if idv == 0.0:
+        if abs(d) < 1e-12:
             if q0 < blo or q0 > bhi:
                 tmin = 1.0
                 tmax = 0.0
         else:
-            t1 = (blo - q0) * idv
-            t2 = (bhi - q0) * idv
+            t1 = (blo - q0) / d
+            t2 = (bhi - q0) / d
             if t1 > t2:
                 t1, t2 = t2, t1
             if t1 > tmin:
@@ -229,35 +222,7 @@ def warp_composite(
     nthreads : int
         numba's thread count (``numba.get_num_threads()``), for the round-robin rows.
     """
-    rows = out.shape[0]
-    # Rows are dealt out round-robin: numba's static schedule gives each thread one
-    # contiguous block of the prange, and a block of slots j maps to rows t, t + T, ...,
-    # so every thread gets rows from the whole window (the middle rows cost the most).
-    per = (rows + nthreads - 1) // nthreads
-    for j in prange(per * nthreads):
-        r = (j % per) * nthreads + j // per
-        if r < rows:
-            _row(
-                r, data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
-                filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,
-                shading, light, ka, kd, ks, shininess, ert,
-                use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, pyr_min, pyr_max,
-                row0, col0, out, zfirst, counts,
-            )
-
-
-@njit
-def _row(
-    r, data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
-    filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,
-    shading, light, ka, kd, ks, shininess, ert,
-    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, pyr_min, pyr_max,
-    row0, col0, out, zfirst, counts,
-):
-    """Screen row ``r`` of :func:`warp_composite` (same arguments).  A plain function, so that
-    numba's parfor passes over the prange above see one call instead of the whole inlined
-    ray loop: they took about 40 of the 55 s that compiling one type took."""
-    cols = out.shape[1]
+    rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
     nzd, nyd, nxd = data.shape[0], data.shape[1], data.shape[2]
     ax, bx, fx = table[0, 3], table[0, 4], table[0, 2] != 0.0
@@ -279,160 +244,167 @@ def _row(
     nlev = pyr_dims.shape[0]
     idpx, idpy, idpz = _inverse(inv_affine[0, 2]), _inverse(inv_affine[1, 2]), _inverse(inv_affine[2, 2])
     zmax = ns_z - 1.0
-    inv_d = (_inverse(virt_affine[0, 2]), _inverse(virt_affine[1, 2]), _inverse(virt_affine[2, 2]))
-    sy = row0 + r
-    n_owned = 0
-    n_visit = 0
-    n_leap = 0
-    for c in range(cols):
-        sx = col0 + c
-        # the ray's screen z-range where it can own voxels (box grown by the margin) ...
-        z_start, z_end = _clip(virt_affine, inv_d, sx, sy, lo[0] - margin, lo[1] - margin, lo[2] - margin,
-                               hi[0] - 1 + margin, hi[1] - 1 + margin, hi[2] - 1 + margin, 0.0, zmax)
-        # ... and where it owns every voxel (box shrunk by the margin): no test there
-        zi0, zi1 = _clip(virt_affine, inv_d, sx, sy, lo[0] + margin, lo[1] + margin, lo[2] + margin,
-                         hi[0] - 1 - margin, hi[1] - 1 - margin, hi[2] - 1 - margin, 0.0, zmax)
-        acc0 = 0.0
-        acc1 = 0.0
-        acc2 = 0.0
-        acc3 = 0.0
-        if mode == MODE_MIP:
-            acc0 = -np.inf
-        elif mode == MODE_MINIP:
-            acc0 = np.inf
-        zf = ZNONE
-        # inverse permutation, z-rotation step: depends on screen x, y only
-        ux, uy = _unshear(sx - o_s[0], sy - o_s[1], az, bz, fz)
-        # reconstruction point at sz = o_s[2], in the coordinates of ``data``
-        # (affine relative to the integer screen origin o_s; see renderer.view.Geometry)
-        rx_ = sx - o_s[0]
-        ry_ = sy - o_s[1]
-        px0 = inv_affine[0, 0] * rx_ + inv_affine[0, 1] * ry_ + (inv_affine[0, 3] - data_off[0])
-        py0 = inv_affine[1, 0] * rx_ + inv_affine[1, 1] * ry_ + (inv_affine[1, 3] - data_off[1])
-        pz0 = inv_affine[2, 0] * rx_ + inv_affine[2, 1] * ry_ + (inv_affine[2, 3] - data_off[2])
-        done = False
-        sz = z_start
-        while sz <= z_end and not done:
-            last = z_end
-            homogeneous = False
-            bxl = 0
-            byl = 0
-            bzl = 0
-            if use_tree:
-                rz_ = sz - o_s[2]
-                bxl = _leaf(px0 + dpx * rz_, nxd, leaf_shift, nbx)
-                byl = _leaf(py0 + dpy * rz_, nyd, leaf_shift, nby)
-                bzl = _leaf(pz0 + dpz * rz_, nzd, leaf_shift, nbz)
-                if composite:
-                    # looked up per leaf: leap over its largest all-empty node, or run on
-                    # to the exit of the largest node whose leaves are all sampled
-                    node = np.int64(leaf_node[bzl, byl, bxl])
-                    lev = -1 - node
-                    if node < 0:
-                        node = lev
-                else:
-                    lev = -1  # the largest node around the leaf that the ray can leap over
-                    while lev + 1 < nlev:
-                        l1 = lev + 1
-                        k = pyr_off[l1] + ((bzl >> l1) * pyr_dims[l1, 1] + (byl >> l1)) * pyr_dims[l1, 2] + (bxl >> l1)
-                        if mode == MODE_MIP:
-                            leap = pyr_max[k] <= acc0
-                        else:
-                            leap = pyr_min[k] >= acc0
-                        if not leap:
-                            break
-                        lev = l1
-                    node = lev if lev >= 0 else 0
-                edge = bsize << node
-                t = _exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
-                t = min(t, _exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
-                t = min(t, _exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0])) + o_s[2]
-                if t - _RUN_EPS < z_end + 1.0:
-                    last = int(math.ceil(t - _RUN_EPS)) - 1
-                    if last < sz:
-                        last = sz
-                if lev >= 0:
+    # Rows are dealt out round-robin: numba's static schedule gives each thread one
+    # contiguous block of the prange, and a block of slots j maps to rows t, t + T, ...,
+    # so every thread gets rows from the whole window (the middle rows cost the most).
+    per = (rows + nthreads - 1) // nthreads
+    for j in prange(per * nthreads):
+        r = (j % per) * nthreads + j // per
+        if r >= rows:
+            continue
+        sy = row0 + r
+        n_owned = 0
+        n_visit = 0
+        n_leap = 0
+        for c in range(cols):
+            sx = col0 + c
+            # the ray's screen z-range where it can own voxels (box grown by the margin) ...
+            z_start, z_end = _clip(virt_affine, sx, sy, lo[0] - margin, lo[1] - margin, lo[2] - margin,
+                                   hi[0] - 1 + margin, hi[1] - 1 + margin, hi[2] - 1 + margin, 0.0, zmax)
+            # ... and where it owns every voxel (box shrunk by the margin): no test there
+            zi0, zi1 = _clip(virt_affine, sx, sy, lo[0] + margin, lo[1] + margin, lo[2] + margin,
+                             hi[0] - 1 - margin, hi[1] - 1 - margin, hi[2] - 1 - margin, 0.0, zmax)
+            acc0 = 0.0
+            acc1 = 0.0
+            acc2 = 0.0
+            acc3 = 0.0
+            if mode == MODE_MIP:
+                acc0 = -np.inf
+            elif mode == MODE_MINIP:
+                acc0 = np.inf
+            zf = ZNONE
+            # inverse permutation, z-rotation step: depends on screen x, y only
+            ux, uy = _unshear(sx - o_s[0], sy - o_s[1], az, bz, fz)
+            # reconstruction point at sz = o_s[2], in the coordinates of ``data``
+            # (affine relative to the integer screen origin o_s; see renderer.view.Geometry)
+            rx_ = sx - o_s[0]
+            ry_ = sy - o_s[1]
+            px0 = inv_affine[0, 0] * rx_ + inv_affine[0, 1] * ry_ + (inv_affine[0, 3] - data_off[0])
+            py0 = inv_affine[1, 0] * rx_ + inv_affine[1, 1] * ry_ + (inv_affine[1, 3] - data_off[1])
+            pz0 = inv_affine[2, 0] * rx_ + inv_affine[2, 1] * ry_ + (inv_affine[2, 3] - data_off[2])
+            done = False
+            sz = z_start
+            while sz <= z_end and not done:
+                last = z_end
+                homogeneous = False
+                bxl = 0
+                byl = 0
+                bzl = 0
+                if use_tree:
+                    rz_ = sz - o_s[2]
+                    bxl = _leaf(px0 + dpx * rz_, nxd, leaf_shift, nbx)
+                    byl = _leaf(py0 + dpy * rz_, nyd, leaf_shift, nby)
+                    bzl = _leaf(pz0 + dpz * rz_, nzd, leaf_shift, nbz)
+                    if composite:
+                        # looked up per leaf: leap over its largest all-empty node, or run on
+                        # to the exit of the largest node whose leaves are all sampled
+                        node = np.int64(leaf_node[bzl, byl, bxl])
+                        lev = -1 - node
+                        if node < 0:
+                            node = lev
+                    else:
+                        lev = -1  # the largest node around the leaf that the ray can leap over
+                        while lev + 1 < nlev:
+                            l1 = lev + 1
+                            k = pyr_off[l1] + ((bzl >> l1) * pyr_dims[l1, 1] + (byl >> l1)) * pyr_dims[l1, 2] + (bxl >> l1)
+                            if mode == MODE_MIP:
+                                leap = pyr_max[k] <= acc0
+                            else:
+                                leap = pyr_min[k] >= acc0
+                            if not leap:
+                                break
+                            lev = l1
+                        node = lev if lev >= 0 else 0
+                    edge = bsize << node
+                    t = _exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
+                    t = min(t, _exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
+                    t = min(t, _exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0])) + o_s[2]
+                    if t - _RUN_EPS < z_end + 1.0:
+                        last = int(math.ceil(t - _RUN_EPS)) - 1
+                        if last < sz:
+                            last = sz
+                    if lev >= 0:
+                        n_visit += 1
+                        n_leap += last - sz
+                        sz = last + 1
+                        continue
+                    if composite:
+                        homogeneous = leaf_flag[bzl, byl, bxl] == LEAF_HOMOGENEOUS
+                for s in range(sz, last + 1):
                     n_visit += 1
-                    n_leap += last - sz
-                    sz = last + 1
-                    continue
-                if composite:
-                    homogeneous = leaf_flag[bzl, byl, bxl] == LEAF_HOMOGENEOUS
-            for s in range(sz, last + 1):
-                n_visit += 1
-                if s < zi0 or s > zi1:
-                    qz, qx = _unshear(s - o_s[2], ux, ay, by, fy)
-                    if qx < lo0 or qx >= hi0:
-                        continue
-                    qy, qz = _unshear(uy, qz, ax, bx, fx)
-                    if qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2:
-                        continue
-                n_owned += 1
-                if zf == ZNONE:
-                    zf = s
-                if homogeneous:
-                    b0 = np.float64(hconst[bzl, byl, bxl, 0])
-                    b1 = np.float64(hconst[bzl, byl, bxl, 1])
-                    b2 = np.float64(hconst[bzl, byl, bxl, 2])
-                    b3 = np.float64(hconst[bzl, byl, bxl, 3])
-                else:
-                    rz_ = s - o_s[2]
-                    b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
-                                            alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
-                                            table_mode, shade_corners, grey)
-                if mode == MODE_OVER_PRE:
-                    if b3 <= 0.0:
-                        continue
-                    t = 1.0 - acc3
-                    acc0 += t * b0
-                    acc1 += t * b1
-                    acc2 += t * b2
-                    acc3 += t * b3
-                    if acc3 >= ert:
-                        done = True
-                        break
-                elif mode == MODE_OVER_POST:
-                    cr, cg, cb, a = lut_rgba(lut, lut_lo, lut_scale, b0)
-                    if a <= 0.0:
-                        continue
-                    if shading:
-                        f, spec = shade_factor(b1, b2, b3, light[0], light[1], light[2],
-                                               ka, kd, ks, shininess)
-                        cr = min(cr * f + spec, 1.0)
-                        cg = min(cg * f + spec, 1.0)
-                        cb = min(cb * f + spec, 1.0)
-                    t = (1.0 - acc3) * a
-                    acc0 += t * cr
-                    acc1 += t * cg
-                    acc2 += t * cb
-                    acc3 += t
-                    if acc3 >= ert:
-                        done = True
-                        break
-                elif mode == MODE_MIP:
-                    if b0 > acc0:
-                        acc0 = b0
-                    acc1 += 1.0
-                    if use_tree and pyr_max[(bzl * nby + byl) * nbx + bxl] <= acc0:
-                        break  # nothing later in this leaf can raise the maximum
-                elif mode == MODE_MINIP:
-                    if b0 < acc0:
-                        acc0 = b0
-                    acc1 += 1.0
-                    if use_tree and pyr_min[(bzl * nby + byl) * nbx + bxl] >= acc0:
-                        break
-                else:
-                    acc0 += b0
-                    acc1 += 1.0
-            sz = last + 1
-        out[r, c, 0] = acc0
-        out[r, c, 1] = acc1
-        out[r, c, 2] = acc2
-        out[r, c, 3] = acc3
-        zfirst[r, c] = zf
-    counts[r, 0] += n_owned
-    counts[r, 1] += n_visit
-    counts[r, 2] += n_leap
+                    if s < zi0 or s > zi1:
+                        qz, qx = _unshear(s - o_s[2], ux, ay, by, fy)
+                        if qx < lo0 or qx >= hi0:
+                            continue
+                        qy, qz = _unshear(uy, qz, ax, bx, fx)
+                        if qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2:
+                            continue
+                    n_owned += 1
+                    if zf == ZNONE:
+                        zf = s
+                    if homogeneous:
+                        b0 = np.float64(hconst[bzl, byl, bxl, 0])
+                        b1 = np.float64(hconst[bzl, byl, bxl, 1])
+                        b2 = np.float64(hconst[bzl, byl, bxl, 2])
+                        b3 = np.float64(hconst[bzl, byl, bxl, 3])
+                    else:
+                        rz_ = s - o_s[2]
+                        b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
+                                                alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
+                                                table_mode, shade_corners, grey)
+                    if mode == MODE_OVER_PRE:
+                        if b3 <= 0.0:
+                            continue
+                        t = 1.0 - acc3
+                        acc0 += t * b0
+                        acc1 += t * b1
+                        acc2 += t * b2
+                        acc3 += t * b3
+                        if acc3 >= ert:
+                            done = True
+                            break
+                    elif mode == MODE_OVER_POST:
+                        cr, cg, cb, a = lut_rgba(lut, lut_lo, lut_scale, b0)
+                        if a <= 0.0:
+                            continue
+                        if shading:
+                            f, spec = shade_factor(b1, b2, b3, light[0], light[1], light[2],
+                                                   ka, kd, ks, shininess)
+                            cr = min(cr * f + spec, 1.0)
+                            cg = min(cg * f + spec, 1.0)
+                            cb = min(cb * f + spec, 1.0)
+                        t = (1.0 - acc3) * a
+                        acc0 += t * cr
+                        acc1 += t * cg
+                        acc2 += t * cb
+                        acc3 += t
+                        if acc3 >= ert:
+                            done = True
+                            break
+                    elif mode == MODE_MIP:
+                        if b0 > acc0:
+                            acc0 = b0
+                        acc1 += 1.0
+                        if use_tree and pyr_max[(bzl * nby + byl) * nbx + bxl] <= acc0:
+                            break  # nothing later in this leaf can raise the maximum
+                    elif mode == MODE_MINIP:
+                        if b0 < acc0:
+                            acc0 = b0
+                        acc1 += 1.0
+                        if use_tree and pyr_min[(bzl * nby + byl) * nbx + bxl] >= acc0:
+                            break
+                    else:
+                        acc0 += b0
+                        acc1 += 1.0
+                sz = last + 1
+            out[r, c, 0] = acc0
+            out[r, c, 1] = acc1
+            out[r, c, 2] = acc2
+            out[r, c, 3] = acc3
+            zfirst[r, c] = zf
+        counts[r, 0] += n_owned
+        counts[r, 1] += n_visit
+        counts[r, 2] += n_leap
 
 
 follow_sources(warp_composite)
