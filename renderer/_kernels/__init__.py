@@ -32,6 +32,20 @@ def sources_digest(folder) -> str:
     return hashlib.sha256(b"".join(p.name.encode() + p.read_bytes() for p in sorted(folder.glob("*.py")))).hexdigest()
 
 
+_digest: str | None = None
+
+
+def _package_digest() -> str:
+    """:func:`sources_digest` of this package, computed once per process (every kernel
+    module asks at import)."""
+    global _digest
+    if _digest is None:
+        from pathlib import Path
+
+        _digest = sources_digest(Path(__file__).resolve().parent)
+    return _digest
+
+
 def follow_sources(*kernels) -> None:
     """Drop the on-disk numba cache of ``kernels`` when any source of this package changed.
 
@@ -43,7 +57,7 @@ def follow_sources(*kernels) -> None:
     """
     from pathlib import Path
 
-    digest = sources_digest(Path(__file__).resolve().parent)
+    digest = _package_digest()
     for k in kernels:
         cache = getattr(k, "_cache", None)
         path = getattr(cache, "_cache_path", None)

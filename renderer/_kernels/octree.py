@@ -8,7 +8,6 @@ to the array): that is every voxel a trilinear or nearest sample whose point lie
 from __future__ import annotations
 
 import numpy as np
-
 from numba import njit, prange
 
 from . import follow_sources

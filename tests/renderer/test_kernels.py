@@ -140,16 +140,15 @@ def test_a_cached_kernel_is_flushed_when_any_kernel_source_changes(tmp_path, mon
     src.mkdir()
     (src / "raycast.py").write_text("kernel")
     (src / "sampling.py").write_text("device functions v1")
-    real_digest = kpkg.sources_digest
-    digest = real_digest(src)
-    monkeypatch.setattr(kpkg, "sources_digest", lambda folder: digest)  # the package's folder -> src
+    digest = kpkg.sources_digest(src)
+    monkeypatch.setattr(kpkg, "_package_digest", lambda: digest)  # the package's sources -> src
     k = type("K", (), {"__name__": "warp", "_cache": _FakeCache(tmp_path / "cache")})()
     kpkg.follow_sources(k)
     assert k._cache.flushed == 1 and (tmp_path / "cache" / "warp.sources").read_text() == digest  # no stamp yet
     kpkg.follow_sources(k)
     assert k._cache.flushed == 1  # same sources: the cache stays
     (src / "sampling.py").write_text("device functions v2")
-    digest = real_digest(src)  # a sibling module changed: another digest ...
+    digest = kpkg.sources_digest(src)  # a sibling module changed: another digest ...
     assert digest != (tmp_path / "cache" / "warp.sources").read_text()
     kpkg.follow_sources(k)
     assert k._cache.flushed == 2  # ... so the kernel's cache is flushed
