@@ -1,5 +1,5 @@
 """Cold start per variant: the first `permweb render` of each kernel path the render
-workers warm up (server.worker.WARMUP_PATHS x _variants()), with numba's cache empty.
+workers warm up (server.worker.warmup_scenes()), with numba's cache empty.
 
     .venv/bin/python bench/bench_coldstart.py [--volume mri_head] [--alone]
 
@@ -28,16 +28,17 @@ from bench.machine import code_version, describe, describe_load  # noqa: E402
 
 
 def variants() -> list[tuple[str, list[str]]]:
-    from server.worker import WARMUP_PATHS, _variants
+    from server.worker import warmup_scenes
 
     out = []
-    for mode, cls, shading in WARMUP_PATHS:
-        for extra in _variants() if mode == "composite" else ({},):
-            args = ["--mode", mode, "--classification", cls, "--shading" if shading else "--no-shading"]
-            for k, v in extra.items():
-                args += [f"--{k}", str(v)]
-            label = f"{mode} {cls}{' shaded' if shading else ''}" + "".join(f" {k}={v}" for k, v in extra.items())
-            out.append((label, args))
+    for scene in warmup_scenes():
+        mode, cls, shading = scene["mode"], scene["classification"], scene["shading"]
+        extra = {k: v for k, v in scene.items() if k not in ("mode", "classification", "shading")}
+        args = ["--mode", mode, "--classification", cls, "--shading" if shading else "--no-shading"]
+        for k, v in extra.items():
+            args += [f"--{k}", str(v)]
+        label = f"{mode} {cls}{' shaded' if shading else ''}" + "".join(f" {k}={v}" for k, v in extra.items())
+        out.append((label, args))
     return out
 
 

@@ -91,9 +91,8 @@ def finish_node(root, image_shape, mode: int, vmin: float, vmax: float):
 
 def warm_up(dtypes) -> float:
     """Load (or compile, once) every kernel path a brick of each dtype can take on this
-    worker - the paths and variants of server.worker.warm_up, but on writable brick windows
-    (what a scattered brick is: another numba type than the fork workers' read-only
-    views); run with ``client.run`` before a volume of a new dtype is served.  Returns ms."""
+    worker - the paths and variants of server.worker.warm_up, on brick windows (contiguous
+    copies, what a scattered brick is), in the Dask worker's own process; run with ``client.run`` before a volume of a new dtype is served.  Returns ms."""
     import itertools
 
     from renderer.phantoms import sphere
@@ -101,26 +100,23 @@ def warm_up(dtypes) -> float:
     from renderer.volume import Volume
     from renderer.window import resident_box
 
-    from .worker import WARMUP_PATHS, _variants
+    from .worker import warmup_scenes
 
     t0 = time.perf_counter()
     for dt in dtypes:
         dt = np.dtype(dt)
         a = sphere(24)[0]
         vol = Volume((a * 200.0 if dt.kind in "iu" else a).astype(dt), name=f"warmup-{dt}")
-        for mode, cls, shading in WARMUP_PATHS:
-            for filt, extra in itertools.product(("trilinear", "zoh"), _variants()):
-                if extra and mode != "composite":
-                    continue
-                rp = RenderParams(rx=20.0, ry=30.0, mode=mode, classification=cls, shading=shading, filter=filt, **extra)
-                tasks = bricks.plan(vol, rp, 8, estimate_cost=False)[:1]  # a corner brick: windows cut on every axis
-                for t in tasks:
-                    (x0, y0, z0), (x1, y1, z1) = resident_box(vol.shape, vol.spacing, t.lo, t.hi)
-                    box = np.array(vol.data[z0:z1, y0:y1, x0:x1], order="C", copy=True)
-                    part = bricks.render_part(WindowVolume(box, (x0, y0, z0), vol.shape, vol.stats, vol.spacing), t)
-                    merged = merge_node(part, part, kernel_mode(rp))
-                    shape = make_geometry(vol.shape, rp.view, vol.spacing, rp.sampling).image_shape
-                    finish_node(merged, shape, kernel_mode(rp), vol.stats["vmin"], vol.stats["vmax"])
+        for scene, filt in itertools.product(warmup_scenes(), ("trilinear", "zoh")):
+            rp = RenderParams(rx=20.0, ry=30.0, filter=filt, **scene)
+            tasks = bricks.plan(vol, rp, 8, estimate_cost=False)[:1]  # a corner brick: windows cut on every axis
+            for t in tasks:
+                (x0, y0, z0), (x1, y1, z1) = resident_box(vol.shape, vol.spacing, t.lo, t.hi)
+                box = np.array(vol.data[z0:z1, y0:y1, x0:x1], order="C", copy=True)
+                part = bricks.render_part(WindowVolume(box, (x0, y0, z0), vol.shape, vol.stats, vol.spacing), t)
+                merged = merge_node(part, part, kernel_mode(rp))
+                shape = make_geometry(vol.shape, rp.view, vol.spacing, rp.sampling).image_shape
+                finish_node(merged, shape, kernel_mode(rp), vol.stats["vmin"], vol.stats["vmax"])
     return (time.perf_counter() - t0) * 1e3
 
 

@@ -206,6 +206,13 @@ def _variants() -> list[dict]:
     return [{}, {"normals": "exact"}]
 
 
+def warmup_scenes() -> list[dict]:
+    """RenderParams keywords of every kernel path the warm-up renders (each in both
+    filters): :data:`WARMUP_PATHS`, the composite ones with each of :func:`_variants`."""
+    return [dict(mode=mode, classification=cls, shading=shading, **extra)
+            for mode, cls, shading in WARMUP_PATHS for extra in (_variants() if mode == "composite" else [{}])]
+
+
 def warm_up(volumes: dict, bricks: bool = False) -> float:
     """Run every kernel path once per loaded dtype (and, for brick jobs, on brick regions,
     which are non-contiguous views: another numba type); returns the milliseconds."""
@@ -213,21 +220,17 @@ def warm_up(volumes: dict, bricks: bool = False) -> float:
     from renderer.pipeline import RenderParams, render
 
     t0 = time.perf_counter()
-    variants = _variants()
     for dt in sorted({v.data.dtype.str for v in volumes.values()}):
         vol = _warm_volume(np.dtype(dt))
-        for mode, cls, shading in WARMUP_PATHS:
-            for filt, extra in itertools.product(("trilinear", "zoh"), variants):
-                if extra and mode != "composite":
-                    continue
-                rp = RenderParams(rx=20.0, ry=30.0, mode=mode, classification=cls, shading=shading, filter=filt, **extra)
-                res = render(vol, rp)
-                if bricks:
-                    from renderer.bricks import plan, render_part
+        for scene, filt in itertools.product(warmup_scenes(), ("trilinear", "zoh")):
+            rp = RenderParams(rx=20.0, ry=30.0, filter=filt, **scene)
+            res = render(vol, rp)
+            if bricks:
+                from renderer.bricks import plan, render_part
 
-                    # a corner brick of a 2x2x2 grid: its region is cut along x, so the data
-                    # view is non-contiguous ('A' layout), as most bricks of a real volume are
-                    render_part(vol, plan(vol, rp, 8, estimate_cost=False)[0])
+                # a corner brick of a 2x2x2 grid: its region is cut along x, so the data
+                # view is non-contiguous ('A' layout), as most bricks of a real volume are
+                render_part(vol, plan(vol, rp, 8, estimate_cost=False)[0])
         encode(res.image, "png", 16, res.grey)
         encode(res.image, "gif", 16, res.grey)
     return (time.perf_counter() - t0) * 1e3

@@ -1,8 +1,8 @@
 """Fill numba's on-disk cache before the suite, in two processes at once.
 
 Most of a cold suite's time is numba compiling the warp kernel once per argument type
-(data dtype, contiguous or brick-view layout, exact or quantised normals), and the suite meets those types one after another in one process.  LLVM compiles
-on one core, so `make test` first runs this in two processes side by side, each compiling
+(data dtype, contiguous or brick-view layout, exact or quantised normals), and the suite
+meets those types one after another in one process.  LLVM compiles on one core, so `make test` first runs this in two processes side by side, each compiling
 half of the types the tests and the render workers use; the tests then load them from the
 cache.  It only renders tiny volumes; a type it misses is compiled by the test that needs
 it, as before, so the suite's results never depend on it.
@@ -19,24 +19,23 @@ import time
 
 import numpy as np
 
+
 def _in_process(dtype: str) -> None:
-    """Writable volumes of ``dtype``, whole and bricked (the renderer tests' types)."""
+    """In-process volumes of ``dtype``, whole and bricked (the renderer tests' types)."""
     from renderer import bricks
     from renderer.params import RenderParams
     from renderer.phantoms import shepp_logan
     from renderer.pipeline import render
     from renderer.volume import Volume
-    from server.worker import WARMUP_PATHS, _variants
+    from server.worker import warmup_scenes
 
     a = shepp_logan(20)
     vol = Volume((a * 200).astype(dtype) if np.dtype(dtype).kind in "iu" else a.astype(dtype), name="prewarm")
-    for mode, cls, shading in WARMUP_PATHS:
+    for scene in warmup_scenes():
         for filt in ("trilinear", "zoh"):
-            for extra in _variants() if mode == "composite" else ({},):
-                p = RenderParams(20.0, 30.0, 0.0, mode=mode, classification=cls, shading=shading, filter=filt,
-                                 tf="mri_head", **extra)
-                render(vol, p)
-                bricks.render_bricked(vol, p, 8)  # 2 x 2 x 2: bricks cut along x are non-contiguous views
+            p = RenderParams(20.0, 30.0, 0.0, filter=filt, tf="mri_head", **scene)
+            render(vol, p)
+            bricks.render_bricked(vol, p, 8)  # 2 x 2 x 2: bricks cut along x are non-contiguous views
 
 
 def _workers(dtype: str) -> None:
