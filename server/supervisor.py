@@ -66,7 +66,8 @@ class Worker:
     def info(self) -> dict:
         return {"id": self.wid, "pid": self.pid, "state": self.state, "jobs": self.jobs, "pending_control": self.control,
                 "busy_s": round(self.busy_s, 3), "warmup_ms": self.warmup_ms, "threads": self.threads,
-                "job_types": list(self.job_types), "age_s": round(time.time() - self.spawned, 1)}
+                "job_types": list(self.job_types), "age_s": round(time.time() - self.spawned, 1),
+                "volumes": sorted(self.volumes)}
 
 
 class Supervisor:

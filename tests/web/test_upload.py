@@ -114,23 +114,26 @@ def test_uploaded_npy_is_listed_rendered_by_every_worker_from_one_shared_block(u
     assert os.path.getsize(f"/dev/shm/{info['shm']}") == a.nbytes  # read once into one block
     assert np.array_equal(shm_array(info), a)  # ... holding the file's voxels
 
-    # a new dtype (int16) makes each worker warm its kernels up for it before it takes jobs
-    _wait(lambda: all(w["pending_control"] == 0 for w in rs.status()["workers"]), READY_TIMEOUT, "workers to map it")
+    # a new dtype (int16): one worker warms its kernels up for it, then the others map it too
+    def all_hold():
+        ws = rs.status()["workers"]
+        return all("ball_ct" in w["volumes"] and w["pending_control"] == 0 for w in ws)
+    _wait(all_hold, READY_TIMEOUT, "every worker to map it")
     q = {"volume": "ball_ct", "rx": 30, "ry": 20, "tf": "ct_bone", "size": 96}
     want = encode(render(Volume(a, (1.0, 1.0, 2.0)), RenderParams(rx=30, ry=20, tf="ct_bone")).image, "png", 96)
-    pids = set()
-    for _ in range(6):  # concurrent pairs land on both workers
-        out: list = []
-        ts = [threading.Thread(target=lambda: out.append(get_render(web, **q))) for _ in range(2)]
-        for t in ts:
-            t.start()
-        for t in ts:
-            t.join()
-        for resp in out:
-            assert resp.status_code == 200 and resp.content == want
-            pids |= set(map(int, resp.headers["X-Worker-Pids"].split(",")))
-        if len(pids) == 2:
-            break
+    pids, busy = set(), set()
+    for k in range(2):  # first with both workers idle, then with one held busy by a slow head render
+        resp = get_render(web, **q)
+        assert resp.status_code == 200 and resp.content == want
+        got = set(map(int, resp.headers["X-Worker-Pids"].split(",")))
+        assert not got & busy, (got, busy)  # never queued behind the busy worker
+        pids |= got
+        if k == 0:
+            slow = threading.Thread(target=lambda: get_render(web, volume="mri_head", **SLOW))
+            slow.start()  # to the lowest-numbered idle worker, the one that rendered it just now
+            _wait(lambda: sum(w["state"] == "busy" for w in rs.status()["workers"]) == 1, what="one worker busy")
+            busy = {w["pid"] for w in rs.status()["workers"] if w["state"] == "busy"}
+    slow.join()
     assert pids == {w["pid"] for w in rs.status()["workers"]}
     for pid in pids:  # each worker maps the parent's block (no private copy)
         assert f"/dev/shm/{info['shm']}" in maps(pid)
