@@ -20,7 +20,10 @@ FILTER_TRILINEAR = 1
 # Indices are unsigned (np.uint64): numba adds a negative-index wrap-around (a compare and a
 # select) to every signed array index it cannot prove non-negative, i.e. to every corner's
 # load here; an unsigned index has none.  Unsigned and signed integers must not meet in one
-# expression (numba would compute in float64), hence the explicit constants.
+# expression (numba would compute in float64), hence the explicit constants.  Floats are
+# converted through int64 and the result reinterpreted (x >= 0 there): x86 has one
+# instruction each way between float64 and int64, while float64 <-> uint64 takes a
+# sequence of five to seven, on the critical path of every sample's weights.
 _U0 = np.uint64(0)
 _U1 = np.uint64(1)
 
@@ -33,15 +36,16 @@ def _axis(x, n):
     hi = np.uint64(n - 1)
     if x >= n - 1:
         return hi, hi, 0.0
-    i0 = np.uint64(x)  # x > 0 here, so truncation is floor
-    return i0, i0 + _U1, x - np.float64(i0)
+    i = np.int64(x)  # x > 0 here, so truncation is floor
+    i0 = np.uint64(i)
+    return i0, i0 + _U1, x - np.float64(i)
 
 
 @njit(inline="always")
 def _nearest(x, n):
     if x <= 0.0:
         return _U0
-    i = np.uint64(x + 0.5)  # x + 0.5 > 0, so truncation is floor
+    i = np.uint64(np.int64(x + 0.5))  # x + 0.5 > 0, so truncation is floor
     if i > np.uint64(n - 1):
         return np.uint64(n - 1)
     return i
