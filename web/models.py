@@ -25,6 +25,7 @@ renderer.transfer.custom - a 422 names the offending row).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import typing
 from typing import Literal
@@ -55,7 +56,9 @@ def _type_name(t) -> str:
     return getattr(t, "__name__", str(t))
 
 
+@functools.cache
 def render_param_names() -> tuple[str, ...]:
+    """The RenderParams fields the API takes (once per process: every request asks)."""
     return tuple(f.name for f in dataclasses.fields(RenderParams) if _field_spec(f) is not None)
 
 
