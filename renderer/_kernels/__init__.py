@@ -1,5 +1,6 @@
 """Private numba kernels.  Each kernel module ``X.py`` has a plain-numpy twin ``X_ref.py``
-with the same signature and semantics; ``tests/renderer/test_kernels.py`` holds them equal."""
+with the same signature and semantics; ``tests/renderer/test_kernels.py`` holds them equal.
+``copyprop`` is not a kernel: it makes numba compile them faster (installed here)."""
 
 import os as _os
 
@@ -11,6 +12,10 @@ import numba as _numba
 # which PermWeb never makes (parallelism across requests is by processes).
 if "NUMBA_THREADING_LAYER" not in _os.environ:
     _numba.config.THREADING_LAYER = "workqueue"
+
+from . import copyprop as _copyprop  # noqa: E402  (numba is configured first)
+
+_copyprop.install()
 
 
 def readonly(a):
