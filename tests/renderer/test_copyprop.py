@@ -47,7 +47,8 @@ def _branches(x, y):
     return a + b + d
 
 
-FUNCTIONS = [warp_composite.py_func, sample.py_func, _loops, _branches]
+# (with NUMBA_DISABLE_JIT the kernels are the plain Python functions: no py_func)
+FUNCTIONS = [getattr(warp_composite, "py_func", warp_composite), getattr(sample, "py_func", sample), _loops, _branches]
 
 
 class _OneType(collections.defaultdict):
