@@ -110,8 +110,9 @@ def install() -> bool:
         known = (_digest(ir_utils.copy_propagate), _digest(ir_utils.init_copy_propagate_data)) == NUMBA_SOURCES
     except (OSError, TypeError):  # no source to compare (a frozen install)
         known = False
-    if known and parfor.copy_propagate is ir_utils.copy_propagate:
+    replaced = known and parfor.copy_propagate is ir_utils.copy_propagate
+    if replaced:
         ir_utils.copy_propagate = parfor.copy_propagate = copy_propagate
         ir_utils.init_copy_propagate_data = init_copy_propagate_data
-    _installed = known
-    return known
+    _installed = replaced
+    return replaced
