@@ -14,6 +14,9 @@ below are numba's two functions with exactly those two changes; same inputs, sam
 one they were derived from (``NUMBA_SOURCES``, by digest): with any other numba version
 nothing is replaced and numba's own run.  Nothing here changes what is compiled, only how
 fast.
+
+The two functions are derived from numba's ``numba/core/ir_utils.py`` (numba 0.68.1),
+Copyright (c) 2012, Anaconda, Inc. and others, under the BSD 2-Clause license.
 """
 
 from __future__ import annotations
