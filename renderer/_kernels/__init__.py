@@ -1,6 +1,7 @@
 """Private numba kernels.  Each kernel module ``X.py`` has a plain-numpy twin ``X_ref.py``
 with the same signature and semantics; ``tests/renderer/test_kernels.py`` holds them equal.
-``copyprop`` is not a kernel: it makes numba compile them faster (installed here)."""
+``copyprop`` and ``inlinecopy`` are not kernels: they make numba compile them faster
+(installed here)."""
 
 import os as _os
 
@@ -14,8 +15,10 @@ if "NUMBA_THREADING_LAYER" not in _os.environ:
     _numba.config.THREADING_LAYER = "workqueue"
 
 from . import copyprop as _copyprop  # noqa: E402  (numba is configured first)
+from . import inlinecopy as _inlinecopy  # noqa: E402
 
 _copyprop.install()
+_inlinecopy.install()
 
 
 def readonly(a):

@@ -29,7 +29,8 @@ NUMBA_SOURCES = ("b607f90ff29db1cef4a6ca4f00481dd308f300e829154053daea3d3066305b
                  "5cf4a6ab79e0dee0034580443f4e12d5e962e26f31388616bb73193c845918b1")
 
 
-def _digest(fn) -> str:
+def source_digest(fn) -> str:
+    """sha256 (hex) of the source text of function ``fn``."""
     return hashlib.sha256(inspect.getsource(fn).encode()).hexdigest()
 
 
@@ -110,7 +111,7 @@ def install() -> bool:
     originals = (ir_utils.copy_propagate, ir_utils.init_copy_propagate_data)
 
     try:
-        known = (_digest(ir_utils.copy_propagate), _digest(ir_utils.init_copy_propagate_data)) == NUMBA_SOURCES
+        known = (source_digest(ir_utils.copy_propagate), source_digest(ir_utils.init_copy_propagate_data)) == NUMBA_SOURCES
     except (OSError, TypeError):  # no source to compare (a frozen install)
         known = False
     replaced = known and parfor.copy_propagate is ir_utils.copy_propagate
