@@ -21,6 +21,7 @@ from ._kernels import raycast, raycast_ref, readonly
 from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
 from . import normals as normals_stage
 from .octree import disabled
+from .threads import run_parts
 from .view import Geometry
 
 FILTERS = {"zoh": FILTER_ZOH, "trilinear": FILTER_TRILINEAR}
@@ -120,14 +121,16 @@ def warp_composite(
     lut, stab, mtab = (np.ascontiguousarray(a, dtype=np.float64) for a in (lut, stab, mtab))
     light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
     ka, kd, ks, sh = (0.0, 0.0, 0.0, 1.0) if lighting is None else (lighting.ka, lighting.kd, lighting.ks, lighting.shininess)
-    kern = raycast.warp_composite if backend == "numba" else raycast_ref.warp_composite
+    numba_kernel = backend == "numba"
+    kern = raycast.warp_composite if numba_kernel else raycast_ref.warp_composite
     if rows and cols:
-        kern(
+        args = (
             readonly(data4), np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
             geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
             int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase), grey,
             codes, mags, ntab, mtab, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
             use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.pyr_min, t.pyr_max,
-            int(r0), int(c0), acc, zf, counts, int(numba.get_num_threads()),
+            int(r0), int(c0), acc, zf, counts,
         )
+        run_parts(kern, args, int(numba.get_num_threads()) if numba_kernel else 1)
     return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))

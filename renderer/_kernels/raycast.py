@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from . import follow_sources
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
@@ -148,16 +148,22 @@ def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
     return int(math.ceil(tmin)), int(math.floor(tmax))
 
 
-@njit(parallel=True, cache=True)
+# A plain function, threaded by renderer.threads: numba's parallel=True compile was more than
+# half of a cold start.  Without numba's reference counting (_nrt=False; the kernel allocates
+# nothing): every array handed to an inlined helper (``sample`` takes seven) would otherwise
+# cost an NRT incref and decref call per sample, which made the frames 1.5-4x slower.  The
+# "numpy" error model (no ZeroDivisionError checks) is what parallel=True compiled the body with.
+@njit(nogil=True, cache=True, _nrt=False, error_model="numpy")
 def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,
     shading, light, ka, kd, ks, shininess, ert,
     use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, pyr_min, pyr_max,
-    row0, col0, out, zfirst, counts, nthreads,
+    row0, col0, out, zfirst, counts, part, nparts,
 ):
-    """Render the rays of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
-    y = row0 + r); see the module docstring.
+    """Render rows ``part, part + nparts, ...`` of a window of the screen: ``out[r, c]`` is
+    screen (x = col0 + c, y = row0 + r); see the module docstring.  The kernel runs without
+    the GIL, so ``nparts`` threads can each render one part (``renderer.threads``).
 
     Parameters
     ----------
@@ -219,8 +225,9 @@ def warp_composite(
     out : float32 [rows, cols, 4]; zfirst : int32 [rows, cols]; counts : int64 [rows, 3]
         Accumulators, first owned z, and per row (samples taken, screen voxels visited,
         screen voxels leapt over).
-    nthreads : int
-        numba's thread count (``numba.get_num_threads()``), for the round-robin rows.
+    part, nparts : int
+        Which rows this call renders: ``r % nparts == part``.  Every other row of ``out``,
+        ``zfirst`` and ``counts`` is left as it is.
     """
     rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
@@ -244,14 +251,9 @@ def warp_composite(
     nlev = pyr_dims.shape[0]
     idpx, idpy, idpz = _inverse(inv_affine[0, 2]), _inverse(inv_affine[1, 2]), _inverse(inv_affine[2, 2])
     zmax = ns_z - 1.0
-    # Rows are dealt out round-robin: numba's static schedule gives each thread one
-    # contiguous block of the prange, and a block of slots j maps to rows t, t + T, ...,
-    # so every thread gets rows from the whole window (the middle rows cost the most).
-    per = (rows + nthreads - 1) // nthreads
-    for j in prange(per * nthreads):
-        r = (j % per) * nthreads + j // per
-        if r >= rows:
-            continue
+    # Rows are dealt out round-robin, so that every part gets rows from the whole window
+    # (the middle rows cost the most).
+    for r in range(part, rows, nparts):
         sy = row0 + r
         n_owned = 0
         n_visit = 0

@@ -1,0 +1,49 @@
+"""Threads of this process for kernels that split their work into parts and release the GIL.
+
+The warp kernel is compiled as a plain (``nogil``) numba function instead of a ``parallel=True``
+one: numba's parallel compilation (the parfor passes and the lowering of the loop body as a
+separate gufunc) took more than half of the kernel's cold compile.  Its parallelism is here
+instead: part ``p`` of ``n`` renders the rows ``r % n == p``, parts 1..n-1 on a pool of
+threads and part 0 on the calling thread.
+
+The pool belongs to the process that made it: a process forked after a render (a render
+worker, a test's process pool) starts its own on first use.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+_lock = threading.Lock()
+_pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+_pool_pid = 0
+
+
+def _executor(helpers: int) -> ThreadPoolExecutor:
+    """This process's pool, with at least ``helpers`` threads."""
+    global _pool, _pool_size, _pool_pid
+    with _lock:
+        if _pool is None or _pool_pid != os.getpid() or _pool_size < helpers:
+            if _pool is not None and _pool_pid == os.getpid():
+                _pool.shutdown(wait=False)
+            _pool = ThreadPoolExecutor(max_workers=helpers, thread_name_prefix="permweb-part")
+            _pool_size, _pool_pid = helpers, os.getpid()
+        return _pool
+
+
+def run_parts(kernel, args: tuple, nparts: int) -> None:
+    """Call ``kernel(*args, part, nparts)`` for every part in ``range(nparts)``, concurrently,
+    and return when all are done (an exception of a part is raised after that)."""
+    if nparts <= 1:
+        kernel(*args, 0, 1)
+        return
+    pool = _executor(nparts - 1)
+    futures = [pool.submit(kernel, *args, p, nparts) for p in range(1, nparts)]
+    try:
+        kernel(*args, 0, nparts)
+    finally:
+        for f in futures:
+            f.result()
