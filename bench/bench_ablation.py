@@ -50,8 +50,10 @@ CELL = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
 import numba, numpy as np
-numba.set_num_threads(int(sys.argv[3]))
 from renderer import RenderParams, Volume, render
+# after the import: renderer._kernels picks numba's threading layer (workqueue, as in the
+# service); setting the thread count first would start numba's default layer (OpenMP)
+numba.set_num_threads(int(sys.argv[3]))
 from renderer.phantoms import shepp_logan
 from renderer.transfer import TransferFunction
 spec = json.loads(sys.argv[2])

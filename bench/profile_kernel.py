@@ -74,12 +74,24 @@ def jit_samples(perf_data: Path) -> tuple[collections.Counter, collections.Count
     return jit, other
 
 
+def _mapping(addr: int) -> tuple[int, int]:
+    """[start, end) of this process's memory mapping that holds ``addr`` (/proc/self/maps)."""
+    with open("/proc/self/maps") as f:
+        for line in f:
+            start, end = (int(x, 16) for x in line.split()[0].split("-"))
+            if start <= addr < end:
+                return start, end
+    raise ValueError(f"{addr:#x} is not mapped")
+
+
 def annotate(jit: collections.Counter, out: Path, scene: str, top: int) -> None:
+    start, end = _mapping(jit.most_common(1)[0][0])  # the hottest code's mapping; others dropped
+    jit = collections.Counter({a: n for a, n in jit.items() if start <= a < end})
     ordered = sorted(jit.elements())
     lo, hi = ordered[len(ordered) // 1000], ordered[-len(ordered) // 1000 - 1]
-    base = lo - 256
+    base = max(start, lo - 256)
     code = out / f"code.{scene}.bin"
-    code.write_bytes(ctypes.string_at(base, hi - lo + 512))  # this process's own JIT code
+    code.write_bytes(ctypes.string_at(base, min(end, hi + 256) - base))  # this process's own JIT code
     dis = subprocess.run(["objdump", "-D", "-b", "binary", "-m", "i386:x86-64", f"--adjust-vma={base:#x}", str(code)],
                          capture_output=True, text=True, check=True).stdout
     total = sum(jit.values())
