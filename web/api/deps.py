@@ -1,5 +1,7 @@
 """Dependencies shared by the routes (as in the FastAPI full-stack template's api/deps.py):
-the settings, the render-server client and the upload storage live on ``app.state``, set by the lifespan."""
+the settings, the render-server client and the upload storage live on ``app.state``, set by the lifespan.
+They are ``async`` only so that FastAPI calls them inline: a plain ``def`` dependency runs in
+its thread pool, a thread round trip per dependency per request for reading an attribute."""
 
 from __future__ import annotations
 
@@ -12,15 +14,15 @@ from server.storage import Storage
 from web.client import RenderClient
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_client(request: Request) -> RenderClient:
+async def get_client(request: Request) -> RenderClient:
     return request.app.state.client
 
 
-def get_storage(request: Request) -> Storage:
+async def get_storage(request: Request) -> Storage:
     return request.app.state.storage
 
 
