@@ -35,7 +35,8 @@ Numba threads: each job header may carry ``threads``; the server sets it to
 ``max(1, cores // busy workers)`` at dispatch, so a lone request uses every core through
 the kernels' threads (numba's ``prange`` loops; the warp's row parts, renderer.threads)
 while W concurrent frames do not oversubscribe the cores (both split the work statically,
-which makes oversubscription costly: a frame waits for its slowest part).  A fixed count can be forced with ``PERMWEB_NUMBA_THREADS``.
+which makes oversubscription costly: a frame waits for its slowest part).  A fixed count
+can be forced with ``PERMWEB_NUMBA_THREADS``.
 """
 
 from __future__ import annotations

@@ -34,6 +34,15 @@ def source_digest(fn) -> str:
     return hashlib.sha256(inspect.getsource(fn).encode()).hexdigest()
 
 
+def known_sources(fns, digests) -> bool:
+    """Whether the source of each function in ``fns`` has the digest at the same place in
+    ``digests`` (False where there is no source to read, e.g. a frozen install)."""
+    try:
+        return tuple(source_digest(f) for f in fns) == tuple(digests)
+    except (OSError, TypeError):
+        return False
+
+
 def init_copy_propagate_data(blocks, entry, typemap):
     """numba's ``init_copy_propagate_data``, with each block's assigned names built once."""
     from numba.core.ir_utils import get_block_copies
@@ -109,12 +118,7 @@ def install() -> bool:
     from numba.parfors import parfor
 
     originals = (ir_utils.copy_propagate, ir_utils.init_copy_propagate_data)
-
-    try:
-        known = (source_digest(ir_utils.copy_propagate), source_digest(ir_utils.init_copy_propagate_data)) == NUMBA_SOURCES
-    except (OSError, TypeError):  # no source to compare (a frozen install)
-        known = False
-    replaced = known and parfor.copy_propagate is ir_utils.copy_propagate
+    replaced = known_sources(originals, NUMBA_SOURCES) and parfor.copy_propagate is ir_utils.copy_propagate
     if replaced:
         ir_utils.copy_propagate = parfor.copy_propagate = copy_propagate
         ir_utils.init_copy_propagate_data = init_copy_propagate_data

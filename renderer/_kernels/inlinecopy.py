@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import copy
 
-from .copyprop import source_digest
+from .copyprop import known_sources
 
 #: sha256 of the source of numba's ``InlineWorker.inline_ir``, numba 0.68.1.
 NUMBA_SOURCE = "26fd2b7600c9d9295c925c2dd4d498929ef6ae43c09bf285298255527da5362b"
@@ -147,10 +147,7 @@ def install() -> bool:
     from numba.core.inline_closurecall import InlineWorker
 
     original = InlineWorker.inline_ir
-    try:
-        known = source_digest(original) == NUMBA_SOURCE
-    except (OSError, TypeError):  # no source to compare (a frozen install)
-        known = False
+    known = known_sources((original,), (NUMBA_SOURCE,))
     if known:
         InlineWorker.inline_ir = inline_ir
     _installed = known

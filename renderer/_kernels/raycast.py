@@ -151,7 +151,7 @@ def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
 # A plain function, threaded by renderer.threads: numba's parallel=True compile was more than
 # half of a cold start.  Without numba's reference counting (_nrt=False; the kernel allocates
 # nothing): every array handed to an inlined helper (``sample`` takes seven) would otherwise
-# cost an NRT incref and decref call per sample, which made the frames 1.5-4x slower.  The
+# cost an NRT incref and decref call per sample, which made the frames 1.9-4x slower.  The
 # "numpy" error model (no ZeroDivisionError checks) is what parallel=True compiled the body with.
 @njit(nogil=True, cache=True, _nrt=False, error_model="numpy")
 def warp_composite(
