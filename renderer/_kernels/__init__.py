@@ -21,6 +21,19 @@ _copyprop.install()
 _inlinecopy.install()
 
 
+def helper(fn):
+    """Decorator of the kernels' small functions (a cell lookup, a blend, an un-shear).
+
+    Each is compiled once per argument types as its own numba function, and LLVM inlines it
+    into its callers.  ``@njit(inline="always")`` would copy its numba IR into every call
+    site instead, and every numba pass of the caller would run over the copies (the warp
+    kernel had dozens: eight corners per sample, for each sampling path).  As for the warp
+    kernel: no reference counting (``_nrt=False``; they allocate nothing) and no
+    ZeroDivisionError checks (``error_model="numpy"``).
+    """
+    return _numba.njit(_nrt=False, error_model="numpy")(fn)
+
+
 def readonly(a):
     """A read-only view of ``a`` (no copy).  numba compiles one machine-code version per
     argument type, and a writable and a read-only array of the same dtype and layout are two

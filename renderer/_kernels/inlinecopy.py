@@ -1,12 +1,13 @@
 """numba's IR inlining without its quadratic copy of the callee (a compile-time fix).
 
-Every device function of the kernels is inlined into numba's IR (``inline="always"``), and
-for each call site numba's ``InlineWorker.inline_ir`` copies the callee's IR twice, block by
-block, each block with ``copy.deepcopy`` on its own.  A block refers to the function's scope
-(every variable of the function), so each block's deepcopy copies the whole scope again:
-(blocks x variables) work per call site.  ``sample`` is large after its own helpers are
-inlined, and it is inlined into the warp kernel at every one of its call sites; profiled,
-these copies were most of the "inline_inlinables" pass and a third of a cold compile.
+The kernels' larger device functions are inlined into numba's IR (``inline="always"``: the
+sampler and the shading in the warp kernel), and for each call site numba's
+``InlineWorker.inline_ir`` copies the callee's IR twice, block by block, each block with
+``copy.deepcopy`` on its own.  A block refers to the function's scope (every variable of the
+function), so each block's deepcopy copies the whole scope again: (blocks x variables) work
+per call site.  When ``sample``'s own helpers were inlined into it too, profiled, these
+copies were most of the "inline_inlinables" pass and a third of a cold compile (its small
+helpers are ``renderer._kernels.helper`` functions now, which numba does not inline).
 
 :func:`inline_ir` below is numba's method with one change: the scope of the callee is copied
 once per copy of the IR, and every block's deepcopy is given that copy (through deepcopy's

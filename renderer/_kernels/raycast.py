@@ -48,7 +48,7 @@ import math
 import numpy as np
 from numba import njit
 
-from . import follow_sources
+from . import follow_sources, helper
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
 
@@ -74,7 +74,7 @@ def _round(t):
     return np.floor(t + 0.5)
 
 
-@njit(inline="always")
+@helper
 def _unshear(pu, pv, a, b, flip):
     """Undo one axis rotation's three rounded shears, then its 180-degree flip."""
     pu = pu - _round(a * pv)
@@ -85,7 +85,7 @@ def _unshear(pu, pv, a, b, flip):
     return pu, pv
 
 
-@njit(inline="always")
+@helper
 def _leaf(p, n, shift, nb):
     """Leaf block (edge ``1 << shift``) of a (clamped) data coordinate along one axis."""
     if p <= 0.0:
@@ -96,7 +96,7 @@ def _leaf(p, n, shift, nb):
     return b if b < nb else nb - 1
 
 
-@njit(inline="always")
+@helper
 def _exit_t(p0, idp, b, bsize, nb):
     """Ray parameter where p0 + t dp leaves the node b (of edge bsize) along one axis;
     ``idp`` = 1 / dp, or 0 where the ray runs parallel to the axis' faces.
@@ -114,12 +114,12 @@ def _exit_t(p0, idp, b, bsize, nb):
     return np.inf
 
 
-@njit(inline="always")
+@helper
 def _inverse(d):
     return 1.0 / d if abs(d) > 1e-12 else 0.0
 
 
-@njit(inline="always")
+@helper
 def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
     """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
     lies in the box [blo, bhi] (slab method); empty when zs > ze."""

@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from . import helper
+
 FILTER_ZOH = 0
 FILTER_TRILINEAR = 1
 
@@ -28,7 +30,7 @@ _U0 = np.uint64(0)
 _U1 = np.uint64(1)
 
 
-@njit(inline="always")
+@helper
 def _axis(x, n):
     """Clamp-to-edge cell lookup: (i0, i1, frac) with i0 <= x <= i1 inside [0, n-1] (uint64)."""
     if x <= 0.0:
@@ -41,7 +43,7 @@ def _axis(x, n):
     return i0, i0 + _U1, x - np.float64(i)
 
 
-@njit(inline="always")
+@helper
 def _nearest(x, n):
     if x <= 0.0:
         return _U0
@@ -51,14 +53,14 @@ def _nearest(x, n):
     return i
 
 
-@njit(inline="always")
+@helper
 def _row(v, vbase):
     """The value table's row (uint64) of stored integer value ``v``: v - vbase >= 0, as the
     table starts at the volume's minimum."""
     return np.uint64(np.int64(v) - vbase)
 
 
-@njit(inline="always")
+@helper
 def _tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, w11):
     """Trilinear blend of the 8 corners d[z y x] (this exact order of operations is shared
     by every sampling path, so they agree bit for bit)."""
@@ -86,7 +88,7 @@ def _shaded_rgb(vtab, stab, normals, k, z, y, x):
     return (r if r < a else a), (g if g < a else a), (b if b < a else a)
 
 
-@njit(inline="always")
+@helper
 def _corner_rgb(vtab, stab, normals, shade, k, z, y, x):
     """The premultiplied colour of voxel (z, y, x) of value row k, shaded if ``shade``."""
     if shade:
@@ -94,7 +96,7 @@ def _corner_rgb(vtab, stab, normals, shade, k, z, y, x):
     return _rgb(vtab, k)
 
 
-@njit(inline="always")
+@helper
 def _corner_r(vtab, stab, normals, shade, k, z, y, x):
     """The red channel of :func:`_corner_rgb` alone (grey tables: r == g == b)."""
     if shade:
@@ -105,7 +107,7 @@ def _corner_r(vtab, stab, normals, shade, k, z, y, x):
     return np.float64(vtab[k, 0])
 
 
-@njit(inline="always")
+@helper
 def _gradient(ntab, mtab, normals, gmag, z, y, x):
     """The gradient rebuilt from voxel (z, y, x)'s direction and length codes."""
     n = normals[z, y, x]
@@ -113,7 +115,7 @@ def _gradient(ntab, mtab, normals, gmag, z, y, x):
     return np.float64(ntab[n, 0]) * m, np.float64(ntab[n, 1]) * m, np.float64(ntab[n, 2]) * m
 
 
-@njit(inline="always")
+@helper
 def _tri_ch(data, c, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
     return _tri(
         data[z0, y0, x0, c], data[z0, y0, x1, c], data[z0, y1, x0, c], data[z0, y1, x1, c],

@@ -1,6 +1,5 @@
 """renderer._kernels.inlinecopy: numba's IR inlining with one scope copy per copied IR
-produces exactly the IR that numba's own does - for the warp kernel's call sites of the
-sampler and the sampler's own helpers - and is installed on the numba version it was
+produces exactly the IR that numba's own does - for call sites that numba inlines - and is installed on the numba version it was
 derived from."""
 
 from __future__ import annotations
@@ -12,7 +11,7 @@ from numba.core import ir, ir_utils
 from numba.core.compiler import run_frontend
 from numba.core.inline_closurecall import InlineWorker
 
-from renderer._kernels import copyprop, inlinecopy, raycast, sampling
+from renderer._kernels import copyprop, inlinecopy, raycast, sampling, shading
 
 
 def _py(f):
@@ -46,8 +45,10 @@ def _inlined(impl, caller, callee_ir, site, label_start):
         [lbl for lbl, _ in new_blocks]
 
 
-CASES = [(raycast.warp_composite, sampling.sample, "sample"), (sampling.sample, sampling._axis, "_axis"),
-         (sampling.sample, sampling._corner_rgb, "_corner_rgb")]
+# call sites that numba inlines (inline="always"): the sampler and the shading in the warp
+# kernel, the shaded colour in the corner helper
+CASES = [(raycast.warp_composite, sampling.sample, "sample"), (raycast.warp_composite, shading.shade_factor, "shade_factor"),
+         (sampling._corner_rgb, sampling._shaded_rgb, "_shaded_rgb")]
 
 
 def test_installed_exactly_when_numba_is_the_version_it_was_derived_from():
