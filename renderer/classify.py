@@ -12,6 +12,7 @@ import numpy as np
 
 from ._kernels import pps
 from ._kernels import pps_ref, readonly, shading, shading_ref
+from . import threads
 from .transfer import TransferFunction
 from .volume import Volume
 
@@ -34,7 +35,7 @@ def classify(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, back
         data = data[z0:z1, y0:y1, x0:x1]
     lut, lo, scale = table(volume, tf, step_ratio)
     out = np.empty(data.shape + (4,), dtype=np.float32)
-    (pps if backend == "numba" else pps_ref).classify(readonly(data), lut, lo, scale, out)
+    threads.run(backend, pps.classify, pps_ref.classify, (readonly(data), lut, lo, scale, out))
     return volume.cache.put(key, out), False
 
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from ._kernels import normals as kern
 from ._kernels import normals_ref
+from . import threads
 from .gradient import gradient
 
 NORMALS = ("exact", "quantized")
@@ -80,14 +81,14 @@ def encode_region(volume, start, stop, operator: str, backend: str = "numba") ->
     out = np.empty((z1 - z0, y1 - y0, x1 - x0), dtype=np.uint16)
     mag = np.empty(out.shape, dtype=np.uint8)
     lg_min = lg_min_for(volume)
-    enc = kern.encode if backend == "numba" else normals_ref.encode
     for za in range(z0, z1, SLAB):
         zb = min(z1, za + SLAB)
         g0 = (max(0, x0 - 1), max(0, y0 - 1), max(0, za - 1))
         g1 = (min(n[0], x1 + 1), min(n[1], y1 + 1), min(n[2], zb + 1))
         g = gradient(volume.data[g0[2]:g1[2], g0[1]:g1[1], g0[0]:g1[0]], volume.spacing, operator)
         g = g[za - g0[2]:zb - g0[2], y0 - g0[1]:y1 - g0[1], x0 - g0[0]:x1 - g0[0]]
-        enc(np.ascontiguousarray(g), lg_min, out[za - z0:zb - z0], mag[za - z0:zb - z0])
+        threads.run(backend, kern.encode, normals_ref.encode,
+                    (np.ascontiguousarray(g), lg_min, out[za - z0:zb - z0], mag[za - z0:zb - z0]))
     return Quantised(out, mag, lg_min)
 
 

@@ -32,6 +32,7 @@ import numpy as np
 from ._kernels import octree as octree_kernel
 from ._kernels import octree_ref, readonly
 from ._kernels.raycast import LEAF_EMPTY, LEAF_HOMOGENEOUS, LEAF_SAMPLE
+from . import threads
 
 LEAF = 8  # a power of two: the kernel finds leaves by shifting
 #: Below this fraction of empty leaves the skipping cannot pay for its per-sample check.
@@ -158,7 +159,7 @@ def leaf_stats(data4: np.ndarray, backend: str = "numba") -> tuple[np.ndarray, n
     nb = (-(-nz // LEAF), -(-ny // LEAF), -(-nx // LEAF))
     mins = np.empty((*nb, ch), dtype=np.float64)
     maxs = np.empty_like(mins)
-    (octree_kernel if backend == "numba" else octree_ref).leaf_minmax(readonly(data4), LEAF, mins, maxs)
+    threads.run(backend, octree_kernel.leaf_minmax, octree_ref.leaf_minmax, (readonly(data4), LEAF, mins, maxs))
     return mins, maxs
 
 

@@ -1,10 +1,12 @@
 """Threads of this process for kernels that split their work into parts and release the GIL.
 
-The warp kernel is compiled as a plain (``nogil``) numba function instead of a ``parallel=True``
-one: numba's parallel compilation (the parfor passes and the lowering of the loop body as a
-separate gufunc) took more than half of the kernel's cold compile.  Its parallelism is here
-instead: part ``p`` of ``n`` renders the rows ``r % n == p``, parts 1..n-1 on a pool of
-threads and part 0 on the calling thread.
+The kernels are compiled as plain (``nogil``) numba functions instead of ``parallel=True``
+ones (``renderer._kernels.threaded``): numba's parallel compilation (the parfor passes and the
+lowering of the loop body as a separate gufunc) took more than half of the warp kernel's cold
+compile.  Their parallelism is here instead: part ``p`` of ``n`` does every n-th row (the
+warp: the middle rows cost the most) or the p-th contiguous share of the slices or table
+entries (the others: the same work per slice), parts 1..n-1 on a pool of threads and part 0
+on the calling thread.
 
 The pool belongs to the process that made it: a process forked after a render (a render
 worker, a test's process pool) starts its own on first use.
@@ -32,6 +34,23 @@ def _executor(helpers: int) -> ThreadPoolExecutor:
             _pool = ThreadPoolExecutor(max_workers=helpers, thread_name_prefix="permweb-part")
             _pool_size, _pool_pid = helpers, os.getpid()
         return _pool
+
+
+def kernel_threads() -> int:
+    """How many parts a kernel call is split into: numba's thread count (the render server
+    sets it per worker with ``numba.set_num_threads``)."""
+    import numba
+
+    return int(numba.get_num_threads())
+
+
+def run(backend: str, kernel, twin, args: tuple) -> None:
+    """``kernel(*args, part, nparts)`` in :func:`kernel_threads` parts for the numba backend;
+    its numpy twin ``twin(*args)`` once, whole, otherwise."""
+    if backend == "numba":
+        run_parts(kernel, args, kernel_threads())
+    else:
+        twin(*args)
 
 
 def run_parts(kernel, args: tuple, nparts: int) -> None:

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from ._kernels import raycast, raycast_ref, readonly
 from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
 from . import normals as normals_stage
 from .octree import disabled
-from .threads import run_parts
+from . import threads
 from .view import Geometry
 
 FILTERS = {"zoh": FILTER_ZOH, "trilinear": FILTER_TRILINEAR}
@@ -121,8 +120,6 @@ def warp_composite(
     lut, stab, mtab = (np.ascontiguousarray(a, dtype=np.float64) for a in (lut, stab, mtab))
     light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
     ka, kd, ks, sh = (0.0, 0.0, 0.0, 1.0) if lighting is None else (lighting.ka, lighting.kd, lighting.ks, lighting.shininess)
-    numba_kernel = backend == "numba"
-    kern = raycast.warp_composite if numba_kernel else raycast_ref.warp_composite
     if rows and cols:
         args = (
             readonly(data4), np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
@@ -132,5 +129,5 @@ def warp_composite(
             use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts,
         )
-        run_parts(kern, args, int(numba.get_num_threads()) if numba_kernel else 1)
+        threads.run(backend, raycast.warp_composite, raycast_ref.warp_composite, args)
     return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))

@@ -21,6 +21,21 @@ _copyprop.install()
 _inlinecopy.install()
 
 
+def threaded(fn):
+    """Decorator of a kernel entry point that ``renderer.threads`` runs in parts, one per
+    thread: its last two parameters are ``part, nparts`` (which share of the work this call
+    does), and it runs without the GIL.
+
+    A plain function, not ``parallel=True``: numba's parallel compilation was more than half
+    of a cold start.  No reference counting (``_nrt=False``; the kernels allocate nothing):
+    every array handed to an inlined function (``sample`` takes seven) would otherwise cost an
+    NRT incref and decref call per sample, which made the warp several times slower
+    (docs/performance.md, fifth round).  The "numpy"
+    error model (no ZeroDivisionError checks) is what parallel=True compiled loop bodies with.
+    """
+    return _numba.njit(nogil=True, cache=True, _nrt=False, error_model="numpy")(fn)
+
+
 def helper(fn):
     """Decorator of the kernels' small functions (a cell lookup, a blend, an un-shear).
 
@@ -32,6 +47,12 @@ def helper(fn):
     ZeroDivisionError checks (``error_model="numpy"``).
     """
     return _numba.njit(_nrt=False, error_model="numpy")(fn)
+
+
+@helper
+def span(n, part, nparts):
+    """[start, stop) of part ``part`` of ``nparts`` contiguous, nearly equal shares of range(n)."""
+    return n * part // nparts, n * (part + 1) // nparts
 
 
 def readonly(a):

@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from . import follow_sources
+from . import follow_sources, span, threaded
 from .shading import power
 
 Q = 255  # grid points per axis of the unfolded octahedron
@@ -56,12 +56,13 @@ def magnitude_code(gx, gy, gz, lg_min):
     return 1 if m < 1 else (255 if m > 255 else m)
 
 
-@njit(parallel=True, cache=True)
-def encode(grad, lg_min, out, mag):
+@threaded
+def encode(grad, lg_min, out, mag, part=0, nparts=1):
     """out[z, y, x] uint16 = direction code, mag[z, y, x] uint8 = length code of
-    grad[z, y, x, :] (gx, gy, gz)."""
+    grad[z, y, x, :] (gx, gy, gz), for this part's share of the slices z (``span``)."""
     nz, ny, nx = out.shape
-    for z in prange(nz):
+    z0, z1 = span(nz, part, nparts)
+    for z in range(z0, z1):
         for y in range(ny):
             for x in range(nx):
                 # float64 like the twin: integer data put exact rounding ties on the grid
@@ -70,6 +71,8 @@ def encode(grad, lg_min, out, mag):
                 mag[z, y, x] = magnitude_code(gx, gy, gz, lg_min)
 
 
+# The per-frame table stays a parfor: as a ``threaded`` plain function it was slower per
+# frame (docs/performance.md, sixth round).
 @njit(parallel=True, cache=True)
 def shading_table(directions, light, ka, kd, ks, shininess, out):
     """out[code] float32 (ambient + diffuse, specular) of the two-sided headlight, for the

@@ -8,16 +8,16 @@ to the array): that is every voxel a trilinear or nearest sample whose point lie
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
-
-from . import follow_sources
+from . import follow_sources, span, threaded
 
 
-@njit(parallel=True, cache=True)
-def leaf_minmax(data, bsize, mins, maxs):
+@threaded
+def leaf_minmax(data, bsize, mins, maxs, part=0, nparts=1):
+    """mins / maxs [nbz, nby, nbx, C] of this part's share of the leaf layers bz (``span``)."""
     nz, ny, nx, ch = data.shape
     nbz, nby, nbx = mins.shape[0], mins.shape[1], mins.shape[2]
-    for bz in prange(nbz):
+    b0, b1 = span(nbz, part, nparts)
+    for bz in range(b0, b1):
         for by in range(nby):
             for bx in range(nbx):
                 z1 = min((bz + 1) * bsize, nz - 1)

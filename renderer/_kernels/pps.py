@@ -2,29 +2,30 @@
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit, prange
 
-from . import follow_sources
-from .shading import lut_lookup, shade_factor
+from . import follow_sources, span, threaded
+from .shading import lut_rgba, shade_factor
 
 
-@njit(parallel=True, cache=True)
-def classify(volume, lut, lut_lo, lut_scale, out):
-    """out[z, y, x] = premultiplied (a r, a g, a b, a) of the table lookup of volume[z, y, x]."""
+@threaded
+def classify(volume, lut, lut_lo, lut_scale, out, part=0, nparts=1):
+    """out[z, y, x] = premultiplied (a r, a g, a b, a) of the table lookup of volume[z, y, x],
+    for this part's share of the slices z (``span``)."""
     nz, ny, nx = volume.shape
-    for z in prange(nz):
-        rgba = np.zeros(4, dtype=np.float64)
+    z0, z1 = span(nz, part, nparts)
+    for z in range(z0, z1):
         for y in range(ny):
             for x in range(nx):
-                lut_lookup(lut, lut_lo, lut_scale, volume[z, y, x], rgba)
-                a = rgba[3]
-                out[z, y, x, 0] = a * rgba[0]
-                out[z, y, x, 1] = a * rgba[1]
-                out[z, y, x, 2] = a * rgba[2]
+                r, g, b, a = lut_rgba(lut, lut_lo, lut_scale, volume[z, y, x])
+                out[z, y, x, 0] = a * r
+                out[z, y, x, 1] = a * g
+                out[z, y, x, 2] = a * b
                 out[z, y, x, 3] = a
 
 
+# Per frame (float volumes): stays a parfor; as a ``threaded`` plain function it was slower
+# (docs/performance.md, sixth round).
 @njit(parallel=True, cache=True)
 def shade(classified, grad, light, ka, kd, ks, shininess, out):
     """Blinn-Phong headlight on premultiplied colours; specular is white, colours clip at a."""

@@ -48,7 +48,7 @@ import math
 import numpy as np
 from numba import njit
 
-from . import follow_sources, helper
+from . import follow_sources, helper, threaded
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
 
@@ -148,12 +148,7 @@ def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
     return int(math.ceil(tmin)), int(math.floor(tmax))
 
 
-# A plain function, threaded by renderer.threads: numba's parallel=True compile was more than
-# half of a cold start.  Without numba's reference counting (_nrt=False; the kernel allocates
-# nothing): every array handed to an inlined helper (``sample`` takes seven) would otherwise
-# cost an NRT incref and decref call per sample, which made the frames 1.9-4x slower.  The
-# "numpy" error model (no ZeroDivisionError checks) is what parallel=True compiled the body with.
-@njit(nogil=True, cache=True, _nrt=False, error_model="numpy")
+@threaded
 def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,

@@ -73,3 +73,44 @@ def test_any_number_of_parts_renders_the_same_frame(params, monkeypatch):
     for n in (2, 3, 7):
         assert np.array_equal(images[n][0], images[1][0])
         assert images[n][1:] == images[1][1:]
+
+
+def _kernel_cases():
+    """(name, kernel, inputs, outputs) of every kernel that renderer.threads splits besides
+    the warp: small inputs, outputs as the render stages allocate them."""
+    from renderer._kernels import normals as nk
+    from renderer._kernels import octree as ok
+    from renderer._kernels import pps
+
+    rng = np.random.default_rng(5)
+    data = rng.integers(0, 255, (13, 9, 11, 1)).astype(np.uint8)
+    vol = rng.random((7, 5, 6)).astype(np.float32)
+    lut = rng.random((33, 4)).astype(np.float32)
+    grad = rng.normal(size=(7, 5, 6, 3)).astype(np.float32)
+    grad[1, 1, 1] = 0.0
+    return [
+        ("leaf_minmax", ok.leaf_minmax, (data, 4), [np.zeros((4, 3, 3, 1)), np.zeros((4, 3, 3, 1))]),
+        ("encode", nk.encode, (grad, -8.0), [np.zeros((7, 5, 6), np.uint16), np.zeros((7, 5, 6), np.uint8)]),
+        ("classify", pps.classify, (vol, lut, 0.0, 32.0), [np.zeros((7, 5, 6, 4), np.float32)]),
+    ]
+
+
+@pytest.mark.parametrize("case", _kernel_cases(), ids=lambda c: c[0])
+def test_the_other_kernels_in_any_number_of_parts_give_the_whole(case):
+    _, kernel, inputs, outputs = case
+    whole = [o.copy() for o in outputs]
+    kernel(*inputs, *whole)  # one call, all of it (part 0 of 1)
+    for n in (2, 3, 7):
+        got = [o.copy() for o in outputs]
+        threads.run_parts(kernel, (*inputs, *got), n)
+        for g, w in zip(got, whole):
+            assert np.array_equal(g, w)
+    # part 1 of 3 writes its own share (the middle third along the first axis) and nothing else
+    one = [np.full_like(o, 7) for o in outputs]
+    kernel(*inputs, *one, 1, 3)
+    for g, w in zip(one, whole):
+        n = len(g)
+        mine = (np.arange(n) >= n // 3) & (np.arange(n) < 2 * n // 3)
+        assert mine.any() and not mine.all()
+        assert np.array_equal(g[mine], w[mine])
+        assert np.all(g[~mine] == 7)
