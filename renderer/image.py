@@ -1,14 +1,20 @@
-"""Image output: float RGBA render -> 8-bit picture -> PNG / GIF bytes (Pillow), or .npy.
+"""Image output: float RGBA render -> 8-bit picture -> PNG (imagecodecs) / GIF (Pillow)
+bytes, or .npy.
 
 Renders are premultiplied RGBA; shown over black their RGB is the picture.  Grey renders
 (every pixel r == g == b) become 8-bit greyscale, and their GIF uses an exact 256-grey
 palette, so no grey level is lost; colour GIFs use Pillow's adaptive (median cut) palette.
+PNG is lossless either way; it is written by imagecodecs (libpng) with zlib's fastest level,
+its run-length strategy and the "sub" row filter (what OpenCV's fast PNG settings are):
+Pillow's encoder tries every row filter per row, which made it the larger half of the
+service's time besides the render (docs/performance.md, sixth round).
 """
 
 from __future__ import annotations
 
 import io
 
+import imagecodecs
 import numpy as np
 from PIL import Image
 
@@ -52,12 +58,12 @@ def encode(rgba: np.ndarray, fmt: str = "png", size: int | None = None, grey: bo
         np.save(buf, arr)
         return buf.getvalue()
     img = to_pil(rgba, size, grey)
-    buf = io.BytesIO()
     if fmt == "png":
-        # zlib level 1: about 6 % larger than level 6 for a 256^2 render, several ms faster,
-        # which is most of the service overhead beside the render (docs/performance.md)
-        img.save(buf, format="PNG", optimize=False, compress_level=1)
-    elif img.mode == "L":
+        png = imagecodecs.PNG
+        return imagecodecs.png_encode(np.asarray(img), level=png.COMPRESSION.SPEED, strategy=png.STRATEGY.RLE,
+                                      filter=png.FILTER.SUB)
+    buf = io.BytesIO()
+    if img.mode == "L":
         p = Image.frombytes("P", img.size, img.tobytes())
         p.putpalette(_GREY_PALETTE)
         p.save(buf, format="GIF")

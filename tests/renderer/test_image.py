@@ -1,0 +1,48 @@
+"""renderer.image: PNG is lossless (Pillow reads back exactly the 8-bit picture), grey renders
+become one-channel pictures, and the formats refuse what they cannot hold."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from renderer import image
+
+
+@pytest.fixture
+def rgba():
+    rng = np.random.default_rng(3)
+    a = rng.random((37, 53, 4)).astype(np.float32)
+    a[:5] = 0.0  # a black band: runs for the run-length strategy
+    a[5:9, :, :3] = 1.5  # over-exposed: clipped to 255
+    return a
+
+
+@pytest.mark.parametrize("grey", [False, True])
+@pytest.mark.parametrize("size", [None, 64])
+def test_png_decodes_to_exactly_the_picture(rgba, grey, size):
+    if grey:
+        rgba[..., 1] = rgba[..., 2] = rgba[..., 0]
+    want = np.asarray(image.to_pil(rgba, size, grey))
+    got = np.asarray(Image.open(io.BytesIO(image.encode(rgba, "png", size, grey))))
+    assert got.dtype == np.uint8 and got.shape == want.shape
+    assert got.ndim == (2 if grey else 3)
+    assert np.array_equal(got, want)
+
+
+def test_to_uint8_rounds_and_clips(rgba):
+    u8 = image.to_uint8(rgba, grey=False)
+    assert np.array_equal(u8, np.rint(np.clip(rgba[..., :3], 0, 1) * 255).astype(np.uint8))
+    assert (u8[5:9] == 255).all() and (u8[:5] == 0).all()
+
+
+def test_bad_format_and_size_are_refused(rgba):
+    with pytest.raises(ValueError, match="format must be one of"):
+        image.encode(rgba, "jpeg")
+    with pytest.raises(ValueError, match="size must be an integer"):
+        image.encode(rgba, "png", 8)
+    with pytest.raises(ValueError, match="size applies to png and gif only"):
+        image.encode(rgba, "npy", 64)
