@@ -8,6 +8,7 @@ to the array): that is every voxel a trilinear or nearest sample whose point lie
 from __future__ import annotations
 
 import numpy as np
+
 from . import follow_sources, span, threaded
 
 
