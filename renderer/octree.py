@@ -1,6 +1,7 @@
 """Empty-space skipping (seed section 3.1): min-max leaves over the classified opacity.
 
-Leaves are blocks of ``LEAF`` voxels of the (sub)volume a warp reads; a leaf's statistics
+Leaves are blocks of ``leaf_size(shape, composite)`` voxels per edge of the (sub)volume a
+warp reads (4 for composite frames of small volumes, else 8); a leaf's statistics
 cover every voxel a sample inside it can touch (a one-voxel ghost on the high side).  A leaf
 is **empty** when its largest opacity is <= ``threshold / 255`` (the threshold is on the
 volume's 0-255 scale, as in the paper's Table 2).  The warp walks each ray leaf by leaf
@@ -34,7 +35,9 @@ from ._kernels import octree_ref, readonly
 from ._kernels.raycast import LEAF_EMPTY, LEAF_HOMOGENEOUS, LEAF_SAMPLE
 from . import threads
 
-LEAF = 8  # a power of two: the kernel finds leaves by shifting
+LEAF = 8  # leaf edge (a power of two: the kernel finds leaves by shifting) ...
+SMALL_LEAF = 4  # ... and for composite frames of (sub)volumes of at most SMALL_VOXELS voxels
+SMALL_VOXELS = 1 << 22
 #: Below this fraction of empty leaves the skipping cannot pay for its per-sample check.
 MIN_EMPTY_FRACTION = 0.10
 OCTREE_MODES = ("auto", "on", "off")
@@ -73,8 +76,9 @@ class Octree:
             return
         levels = [(self.flag == LEAF_EMPTY, self.flag == LEAF_SAMPLE, self.leaf_min, self.leaf_max)]
         while levels[-1][0].size > 1:
-            levels.append(tuple(_halve(a, pad, fn) for a, pad, fn in
-                                zip(levels[-1], (True, True, np.inf, -np.inf), (np.all, np.all, np.min, np.max))))
+            levels.append(tuple(_halve(a, pad, op) for a, pad, op in
+                                zip(levels[-1], (True, True, np.inf, -np.inf),
+                                    (np.logical_and, np.logical_and, np.minimum, np.maximum))))
         self.pyr_dims = np.array([lv[0].shape for lv in levels], dtype=np.int64)
         sizes = [lv[0].size for lv in levels]
         self.pyr_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
@@ -98,7 +102,8 @@ class Octree:
     def nonempty_voxels(self, shape_zyx) -> int:
         """Voxels in non-empty leaves (the cost estimate used for load balancing)."""
         nb = self.flag.shape
-        sizes = [np.minimum(LEAF, n - np.arange(k) * LEAF) for n, k in zip(shape_zyx, nb)]
+        leaf = self.leaf_size
+        sizes = [np.minimum(leaf, n - np.arange(k) * leaf) for n, k in zip(shape_zyx, nb)]
         vox = sizes[0][:, None, None] * sizes[1][None, :, None] * sizes[2][None, None, :]
         return int((vox * self.busy).sum())
 
@@ -111,55 +116,73 @@ def _leaf_nodes(empty: list[np.ndarray], busy: list[np.ndarray]) -> np.ndarray:
     homogeneous one): a composite ray samples to that node's exit.  Both properties are
     nested (a node is all-empty only if its children are), so counting levels is enough.
     """
-    idx = np.ix_(*(np.arange(n) for n in empty[0].shape))
-    n_empty = np.zeros(empty[0].shape, np.int16)
-    n_busy = np.zeros(empty[0].shape, np.int16)
+    shape = empty[0].shape
+    n_empty = np.zeros(shape, np.int16)
+    n_busy = np.zeros(shape, np.int16)
     for lev, (e, b) in enumerate(zip(empty, busy)):
-        up = tuple(i >> lev for i in idx)
-        n_empty += e[up]
-        n_busy += b[up]
+        n_empty += _up(e, lev, shape)
+        n_busy += _up(b, lev, shape)
     return np.where(n_empty > 0, -n_empty, np.maximum(n_busy - 1, 0)).astype(np.int8)
 
 
-def _halve(a: np.ndarray, pad, fn) -> np.ndarray:
-    """One pyramid level up: ``fn`` over 2x2x2 blocks (outside the grid counts as ``pad``)."""
+def _up(a: np.ndarray, lev: int, shape) -> np.ndarray:
+    """Level ``lev``'s node values at every leaf of the grid ``shape``: a[i >> lev] per axis."""
+    for axis, n in enumerate(shape):
+        a = np.take(a, np.arange(n) >> lev, axis=axis)
+    return a
+
+
+def _halve(a: np.ndarray, pad, op) -> np.ndarray:
+    """One pyramid level up: the binary ``op`` (np.logical_and, np.minimum, np.maximum) over
+    2x2x2 blocks, one axis at a time (outside the grid counts as ``pad``)."""
     pz, py, px = (-(-n // 2) * 2 for n in a.shape)
-    padded = np.full((pz, py, px), pad, dtype=a.dtype)
-    padded[: a.shape[0], : a.shape[1], : a.shape[2]] = a
-    return fn(padded.reshape(pz // 2, 2, py // 2, 2, px // 2, 2), axis=(1, 3, 5))
+    r = np.full((pz, py, px), pad, dtype=a.dtype)
+    r[: a.shape[0], : a.shape[1], : a.shape[2]] = a
+    r = op(r[0::2], r[1::2])
+    r = op(r[:, 0::2], r[:, 1::2])
+    return op(r[:, :, 0::2], r[:, :, 1::2])
 
 
-def _range_max_table(values: np.ndarray) -> list[np.ndarray]:
-    """Sparse table for O(1) range maxima over a 1-D array."""
-    levels = [values.astype(np.float64)]
+def _range_max_table(values: np.ndarray) -> np.ndarray:
+    """Sparse table for O(1) range maxima over a 1-D array: float64 [levels, len(values)],
+    row l the maxima of the runs values[i : i + 2**l] (the row's tail past the last full run
+    is -inf and never read)."""
+    n = len(values)
+    table = np.full((max(1, n.bit_length()), n), -np.inf)
+    table[0] = values
     k = 1
-    while 2 * k <= len(values):
-        prev = levels[-1]
-        levels.append(np.maximum(prev[:-k], prev[k:]))
+    while 2 * k <= n:
+        lvl = k.bit_length()
+        table[lvl, : n - 2 * k + 1] = np.maximum(table[lvl - 1, : n - 2 * k + 1], table[lvl - 1, k: n - k + 1])
         k *= 2
-    return levels
+    return table
 
 
-def _range_max(levels, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
-    """max(values[i0..i1]) elementwise (inclusive), i0 <= i1."""
-    length = i1 - i0 + 1
-    j = np.floor(np.log2(length)).astype(np.int64)
-    out = np.empty(i0.shape, dtype=np.float64)
-    for lvl in np.unique(j):
-        m = j == lvl
-        t = levels[lvl]
-        out[m] = np.maximum(t[i0[m]], t[i1[m] - (1 << lvl) + 1])
-    return out
+def _range_max(table: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
+    """max(values[i0..i1]) elementwise (inclusive), i0 <= i1: the larger of the two runs of
+    2**j values that start at i0 and end at i1."""
+    j = np.floor(np.log2(i1 - i0 + 1)).astype(np.int64)
+    return np.maximum(table[j, i0], table[j, i1 - np.left_shift(1, j) + 1])
 
 
-def leaf_stats(data4: np.ndarray, backend: str = "numba") -> tuple[np.ndarray, np.ndarray]:
-    """(mins, maxs) float64 [nbz, nby, nbx, C] of every leaf's read footprint of ``data4``
-    [nz, ny, nx, C] (TF-independent for scalar data, so the pipeline caches it per region)."""
+def leaf_size(shape_zyx, composite: bool = True) -> int:
+    """Leaf edge for a (sub)volume of this shape.  Finer leaves skip more of the empty space
+    around thin structures, but every ray then runs through more leaves, each with its own
+    bookkeeping: on the built-in head (1.4 M voxels) 4 renders the composite frames faster
+    than 8 and MIP slower; on the 256^3 phantom and the 512^2 x 250 CT 8 is the fastest
+    (docs/performance.md, sixth round)."""
+    return SMALL_LEAF if composite and int(np.prod(shape_zyx)) <= SMALL_VOXELS else LEAF
+
+
+def leaf_stats(data4: np.ndarray, backend: str = "numba", leaf: int = LEAF) -> tuple[np.ndarray, np.ndarray]:
+    """(mins, maxs) float64 [nbz, nby, nbx, C] of every leaf (edge ``leaf``) of ``data4``
+    [nz, ny, nx, C], over its read footprint (TF-independent for scalar data, so the pipeline
+    caches it per region and leaf edge)."""
     nz, ny, nx, ch = data4.shape
-    nb = (-(-nz // LEAF), -(-ny // LEAF), -(-nx // LEAF))
+    nb = (-(-nz // leaf), -(-ny // leaf), -(-nx // leaf))
     mins = np.empty((*nb, ch), dtype=np.float64)
     maxs = np.empty_like(mins)
-    threads.run(backend, octree_kernel.leaf_minmax, octree_ref.leaf_minmax, (readonly(data4), LEAF, mins, maxs))
+    threads.run(backend, octree_kernel.leaf_minmax, octree_ref.leaf_minmax, (readonly(data4), leaf, mins, maxs))
     return mins, maxs
 
 
@@ -170,7 +193,9 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
     (post-classification, through ``lut``).  ``stats``: :func:`leaf_stats` of ``data4``."""
     if not 0.0 <= threshold <= 255.0:
         raise ValueError(f"octree_threshold must be in [0, 255], got {threshold!r}")
-    mins, maxs = leaf_stats(data4, backend) if stats is None else stats
+    leaf = leaf_size(data4.shape[:3])
+    mins, maxs = leaf_stats(data4, backend, leaf) if stats is None else stats
+    _check_leaves(mins, data4.shape[:3], leaf)
     ch = mins.shape[-1]
     hconst = np.zeros(mins.shape[:3] + (4,), dtype=np.float32)
     if pre and ch == 4:
@@ -192,15 +217,27 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
         hconst[..., :ch] = mins
     empty = amax <= threshold / 255.0
     flag = np.where(empty, LEAF_EMPTY, np.where(homog, LEAF_HOMOGENEOUS, LEAF_SAMPLE)).astype(np.uint8)
-    return Octree(flag, hconst, mins[..., 0].copy(), maxs[..., 0].copy(), amax, LEAF, float(threshold))
+    return Octree(flag, hconst, mins[..., 0].copy(), maxs[..., 0].copy(), amax, leaf, float(threshold))
 
 
-def minmax(stats) -> Octree:
-    """Leaves for the MIP / MinIP leaps: every leaf sampled, scalar range from ``stats``."""
+def _check_leaves(mins: np.ndarray, shape_zyx, leaf: int) -> None:
+    """Statistics ``mins`` [nbz, nby, nbx, C] must be those of leaves of edge ``leaf``."""
+    nb = tuple(-(-int(n) // leaf) for n in shape_zyx)
+    if mins.shape[:3] != nb:
+        raise ValueError(f"leaf statistics of shape {mins.shape[:3]} do not cover a volume of {tuple(shape_zyx)}"
+                         f" in leaves of {leaf}")
+
+
+def minmax(stats, shape_zyx) -> Octree:
+    """Leaves for the MIP / MinIP leaps over a (sub)volume of ``shape_zyx``: every leaf
+    sampled, scalar range from ``stats`` (its :func:`leaf_stats` with the edge
+    ``leaf_size(shape_zyx, composite=False)``)."""
     mins, maxs = stats
+    leaf = leaf_size(shape_zyx, composite=False)
+    _check_leaves(mins, shape_zyx, leaf)
     nb = mins.shape[:3]
     return Octree(np.zeros(nb, np.uint8), np.zeros(nb + (4,), np.float32), mins[..., 0].copy(),
-                  maxs[..., 0].copy(), np.zeros(nb), LEAF, 0.0)
+                  maxs[..., 0].copy(), np.zeros(nb), leaf, 0.0)
 
 
 def without_shortcut(tree: Octree) -> Octree:

@@ -143,9 +143,11 @@ def _cached(volume: Volume, key, build):
 
 
 def _leaf_stats(sc: _Scope, data: np.ndarray):
-    """The octree leaves' per-channel (min, max) of ``data`` [nz, ny, nx, C], cached per region."""
-    key = ("leafstats", sc.backend, sc.rkey, data.shape[3])
-    return _cached(sc.volume, key, lambda: octree_stage.leaf_stats(data, sc.backend))[0]
+    """The octree leaves' per-channel (min, max) of ``data`` [nz, ny, nx, C], cached per region
+    and leaf edge (composite frames and MIP / MinIP can use different edges)."""
+    leaf = octree_stage.leaf_size(data.shape[:3], sc.composite)
+    key = ("leafstats", sc.backend, sc.rkey, data.shape[3], leaf)
+    return _cached(sc.volume, key, lambda: octree_stage.leaf_stats(data, sc.backend, leaf))[0]
 
 
 def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region=None, geom=None) -> FramePlan:
@@ -252,7 +254,7 @@ def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, da
             return None, Stage("octree", "skipped", 0.0, why)
         clock = Clock()
         tree, status = _cached(sc.volume, ("minmax-tree", sc.backend, sc.rkey),
-                               lambda: octree_stage.minmax(_leaf_stats(sc, sc.scalar)))
+                               lambda: octree_stage.minmax(_leaf_stats(sc, sc.scalar), sc.scalar.shape[:3]))
         return tree, Stage("octree", status, clock.lap(), f"{p.mode}: leaps over leaves that cannot change the ray")
     step = float(sc.step_ratio)
     stats = None

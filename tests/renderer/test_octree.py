@@ -25,13 +25,28 @@ def head():
     return builtin_head()
 
 
+@pytest.fixture(params=[octree.SMALL_LEAF, octree.LEAF], ids=lambda e: f"leaf{e}")
+def leaf(request, monkeypatch):
+    """Both leaf edges: the small volumes' (the default for every volume here) and the large
+    ones' (forced by making no volume small)."""
+    if request.param == octree.LEAF:
+        monkeypatch.setattr(octree, "SMALL_VOXELS", 0)
+    return request.param
+
+
+def _fresh(vol):
+    """A copy without the original's caches (the trees of the other leaf edge)."""
+    return Volume(vol.data, spacing=vol.spacing, name=vol.name)
+
+
 SCENES = [dict(classification=c, shading=s, filter=f) for c in ("pre", "post") for s in (False, True) for f in ("zoh", "trilinear")]
 
 
 @pytest.mark.parametrize("scene", SCENES, ids=lambda d: "-".join(str(v) for v in d.values()))
 @pytest.mark.parametrize("angles", [(0, 0, 0), (30, -20, 75), (100, -135, 170)])
-def test_threshold_zero_equals_no_octree_on_phantoms(scene, angles):
+def test_threshold_zero_equals_no_octree_on_phantoms(scene, angles, leaf):
     vol = Volume(shepp_logan(40))
+    assert octree.leaf_size(vol.data.shape[:3]) == leaf
     p = RenderParams(*angles, tf="grey", **scene)
     off = render(vol, p.with_(octree="off"))
     on = render(vol, p.with_(octree="on"))
@@ -40,7 +55,9 @@ def test_threshold_zero_equals_no_octree_on_phantoms(scene, angles):
 
 
 @pytest.mark.parametrize("classification", ["pre", "post"])
-def test_threshold_zero_equals_no_octree_on_the_real_head(head, classification):
+def test_threshold_zero_equals_no_octree_on_the_real_head(head, classification, leaf):
+    head = _fresh(head)
+    assert octree.leaf_size(head.data.shape[:3]) == leaf
     p = RenderParams(20, -30, 10, tf="mri_head", shading=True, classification=classification)
     off = render(head, p.with_(octree="off"))
     on = render(head, p.with_(octree="on"))
@@ -121,3 +138,42 @@ def test_bad_threshold_names_the_field():
         RenderParams(octree="maybe")
     with pytest.raises(ValueError, match="octree_threshold"):
         octree.build(np.zeros((2, 2, 2, 4), np.float32), -1.0, True)
+
+
+def test_leaf_edge_is_4_up_to_the_small_volume_size_then_8():
+    assert octree.leaf_size((160, 160, 160)) == 4  # 4.1 M voxels <= 4 Mi
+    assert octree.leaf_size((162, 162, 162)) == 8  # 4.25 M voxels
+    assert octree.leaf_size((250, 512, 512)) == 8
+    assert octree.leaf_size((84, 128, 128), composite=False) == 8  # MIP / MinIP: always 8
+    data = np.zeros((9, 9, 9, 1))
+    tree = octree.build(data, 0.0, True, vtab=np.zeros((1, 4)), vbase=0)
+    assert tree.leaf_size == 4 and tree.flag.shape == (3, 3, 3)  # ceil(9 / 4)
+    mins, maxs = octree.leaf_stats(data, leaf=8)
+    assert mins.shape == (2, 2, 2, 1) and octree.minmax((mins, maxs), (9, 9, 9)).leaf_size == 8
+    with pytest.raises(ValueError, match="do not cover"):
+        octree.minmax((mins, maxs), (17, 9, 9))
+    with pytest.raises(ValueError, match="do not cover"):
+        octree.build(data, 0.0, True, vtab=np.zeros((1, 4)), vbase=0, stats=(mins, maxs))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 8, 203, 1000])
+def test_range_max_is_the_maximum_over_the_range(rng, n):
+    v = rng.random(n).astype(np.float32)
+    i0 = rng.integers(0, n, 3000)
+    i1 = np.minimum(n - 1, i0 + rng.integers(0, n, 3000))
+    i0[:2], i1[:2] = (0, n - 1), (n - 1, n - 1)  # the whole range and the last value alone
+    want = np.array([v[a:b + 1].max() for a, b in zip(i0, i1)], np.float64)
+    assert np.array_equal(octree._range_max(octree._range_max_table(v), i0, i1), want)
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 7), (11, 16, 33)])
+def test_pyramid_nodes_hold_their_leaves_range(rng, shape):
+    mins = rng.random(shape)
+    maxs = mins + rng.random(shape)
+    t = octree.Octree(np.zeros(shape, np.uint8), np.zeros(shape + (4,), np.float32), mins, maxs, maxs, 4, 0.0)
+    for lvl, (off, dims) in enumerate(zip(t.pyr_off, t.pyr_dims)):
+        e = 1 << lvl
+        for z, y, x in [(0, 0, 0), tuple(d - 1 for d in dims), tuple(d // 2 for d in dims)]:
+            k = off + (z * dims[1] + y) * dims[2] + x
+            block = np.s_[z * e:(z + 1) * e, y * e:(y + 1) * e, x * e:(x + 1) * e]
+            assert t.pyr_min[k] == mins[block].min() and t.pyr_max[k] == maxs[block].max()
