@@ -18,6 +18,8 @@ import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
+import numba
+
 _lock = threading.Lock()
 _pool: ThreadPoolExecutor | None = None
 _pool_size = 0
@@ -39,8 +41,6 @@ def _executor(helpers: int) -> ThreadPoolExecutor:
 def kernel_threads() -> int:
     """How many parts a kernel call is split into: numba's thread count (the render server
     sets it per worker with ``numba.set_num_threads``)."""
-    import numba
-
     return int(numba.get_num_threads())
 
 

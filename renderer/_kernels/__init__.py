@@ -1,5 +1,6 @@
 """Private numba kernels.  Each kernel module ``X.py`` has a plain-numpy twin ``X_ref.py``
-with the same signature and semantics; ``tests/renderer/test_kernels.py`` holds them equal.
+with the same signature (less the trailing ``part, nparts`` of a ``threaded`` kernel: a twin
+always does the whole) and semantics; ``tests/renderer/test_kernels.py`` holds them equal.
 ``copyprop`` and ``inlinecopy`` are not kernels: they make numba compile them faster
 (installed here)."""
 
@@ -30,8 +31,8 @@ def threaded(fn):
     of a cold start.  No reference counting (``_nrt=False``; the kernels allocate nothing):
     every array handed to an inlined function (``sample`` takes seven) would otherwise cost an
     NRT incref and decref call per sample, which made the warp several times slower
-    (docs/performance.md, fifth round).  The "numpy"
-    error model (no ZeroDivisionError checks) is what parallel=True compiled loop bodies with.
+    (docs/performance.md, fifth round).  The "numpy" error model (no ZeroDivisionError
+    checks) is what parallel=True compiled loop bodies with.
     """
     return _numba.njit(nogil=True, cache=True, _nrt=False, error_model="numpy")(fn)
 

@@ -19,10 +19,11 @@ from .sampling_ref import corner_reader, sample_points
 def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z, filt, mode,
                    lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab, shading, light, ka, kd, ks, shininess, ert,
                    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, pyr_min, pyr_max,
-                   row0, col0, out, zfirst, counts, part=0, nparts=1):
+                   row0, col0, out, zfirst, counts):
     """The octree arguments and ``grey`` are accepted and ignored: this twin never skips and
     always blends every channel, so it is also the reference the accelerated kernel is held to.
-    Like the kernel it writes only the rows ``r % nparts == part``."""
+    It renders the whole window in one call (``renderer.threads.run``), so it has no
+    ``part, nparts``."""
     corner = corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, stab)
     rows, cols = out.shape[:2]
     sy, sx = np.mgrid[row0:row0 + rows, col0:col0 + cols]
@@ -74,7 +75,6 @@ def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, h
         acc[own] = a
         if mode in (MODE_OVER_PRE, MODE_OVER_POST):
             done |= own & (acc[..., 3] >= ert)
-    mine = np.arange(rows) % nparts == part
-    out[mine] = acc[mine]
-    zfirst[mine] = zf[mine]
-    counts[mine, 0] += owned_per_row[mine]
+    out[...] = acc
+    zfirst[...] = zf
+    counts[:, 0] += owned_per_row
