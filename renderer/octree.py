@@ -69,22 +69,31 @@ class Octree:
     pyr_min: np.ndarray = None  # type: ignore[assignment]
     pyr_max: np.ndarray = None  # type: ignore[assignment]
     leaf_node: np.ndarray = None  # type: ignore[assignment]
+    ranges: bool = True
 
     def __post_init__(self) -> None:
-        """The node pyramid over the leaves (level l: nodes of 2**l leaves per axis), flat."""
+        """The node pyramid over the leaves (level l: nodes of 2**l leaves per axis), flat;
+        the scalar ranges per node only for ``ranges`` (the MIP / MinIP leaps: composite rays
+        never read them, so a composite tree skips their cost on every TF change)."""
         if self.pyr_off is not None:
             return
-        levels = [(self.flag == LEAF_EMPTY, self.flag == LEAF_SAMPLE, self.leaf_min, self.leaf_max)]
-        while levels[-1][0].size > 1:
-            levels.append(tuple(_halve(a, pad, op) for a, pad, op in
-                                zip(levels[-1], (True, True, np.inf, -np.inf),
-                                    (np.logical_and, np.logical_and, np.minimum, np.maximum))))
-        self.pyr_dims = np.array([lv[0].shape for lv in levels], dtype=np.int64)
-        sizes = [lv[0].size for lv in levels]
+        # bit 0: every leaf of the node is empty; bit 1: every leaf is sampled (LEAF_SAMPLE)
+        bits = [(self.flag == LEAF_EMPTY) | ((self.flag == LEAF_SAMPLE) << 1).astype(np.uint8)]
+        lo, hi = [self.leaf_min], [self.leaf_max]
+        while bits[-1].size > 1:
+            bits.append(_halve(bits[-1], 3, np.bitwise_and))
+            if self.ranges:
+                lo.append(_halve(lo[-1], np.inf, np.minimum))
+                hi.append(_halve(hi[-1], -np.inf, np.maximum))
+        self.pyr_dims = np.array([b.shape for b in bits], dtype=np.int64)
+        sizes = [b.size for b in bits]
         self.pyr_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        self.pyr_min = np.concatenate([lv[2].ravel() for lv in levels]).astype(np.float64)
-        self.pyr_max = np.concatenate([lv[3].ravel() for lv in levels]).astype(np.float64)
-        self.leaf_node = _leaf_nodes([lv[0] for lv in levels], [lv[1] for lv in levels])
+        if self.ranges:
+            self.pyr_min = np.concatenate([a.ravel() for a in lo]).astype(np.float64)
+            self.pyr_max = np.concatenate([a.ravel() for a in hi]).astype(np.float64)
+        else:
+            self.pyr_min = self.pyr_max = np.zeros(1)
+        self.leaf_node = _leaf_nodes(bits)
 
     @property
     def leaf_shift(self) -> int:
@@ -108,28 +117,26 @@ class Octree:
         return int((vox * self.busy).sum())
 
 
-def _leaf_nodes(empty: list[np.ndarray], busy: list[np.ndarray]) -> np.ndarray:
-    """int8 [nbz, nby, nbx] per leaf, from the pyramid's per-level ``empty`` / ``busy`` flags
-    (level l: nodes of 2**l leaves per axis): ``-1 - l`` for an empty leaf whose largest
-    all-empty node is at level l (a composite ray leaps over that node), else the level of the
-    largest node around it all of whose leaves are sampled (0 for a leaf that is not, i.e. a
-    homogeneous one): a composite ray samples to that node's exit.  Both properties are
-    nested (a node is all-empty only if its children are), so counting levels is enough.
+def _leaf_nodes(bits: list[np.ndarray]) -> np.ndarray:
+    """int8 [nbz, nby, nbx] per leaf, from the pyramid's per-level flags ``bits[l]`` (level
+    l: nodes of 2**l leaves per axis; bit 0 all leaves empty, bit 1 all sampled): ``-1 - l``
+    for an empty leaf whose largest all-empty node is at level l (a composite ray leaps over
+    that node), else the level of the largest node around it all of whose leaves are sampled
+    (0 for a leaf that is not, i.e. a homogeneous one): a composite ray samples to that
+    node's exit.  Both properties are nested (a node has one only if its children do), so
+    counting the levels that have it is enough.  The counts are summed top down, both in
+    one int16 (empty in the low byte, sampled in the high one): each level's count is its
+    parent's, spread to its 2x2x2 children, plus its own.
     """
-    shape = empty[0].shape
-    n_empty = np.zeros(shape, np.int16)
-    n_busy = np.zeros(shape, np.int16)
-    for lev, (e, b) in enumerate(zip(empty, busy)):
-        n_empty += _up(e, lev, shape)
-        n_busy += _up(b, lev, shape)
+    acc = np.zeros((1, 1, 1), np.int16)
+    for b in reversed(bits):
+        for axis, n in enumerate(b.shape):
+            acc = np.take(acc, np.arange(n) >> 1, axis=axis)
+        b16 = b.astype(np.int16)
+        acc = acc + ((b16 & 1) | ((b16 & 2) << 7))
+    n_empty = acc & 0xFF
+    n_busy = acc >> 8
     return np.where(n_empty > 0, -n_empty, np.maximum(n_busy - 1, 0)).astype(np.int8)
-
-
-def _up(a: np.ndarray, lev: int, shape) -> np.ndarray:
-    """Level ``lev``'s node values at every leaf of the grid ``shape``: a[i >> lev] per axis."""
-    for axis, n in enumerate(shape):
-        a = np.take(a, np.arange(n) >> lev, axis=axis)
-    return a
 
 
 def _halve(a: np.ndarray, pad, op) -> np.ndarray:
@@ -160,9 +167,14 @@ def _range_max_table(values: np.ndarray) -> np.ndarray:
 
 def _range_max(table: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
     """max(values[i0..i1]) elementwise (inclusive), i0 <= i1: the larger of the two runs of
-    2**j values that start at i0 and end at i1."""
-    j = np.floor(np.log2(i1 - i0 + 1)).astype(np.int64)
-    return np.maximum(table[j, i0], table[j, i1 - np.left_shift(1, j) + 1])
+    2**j values that start at i0 and end at i1 (j from a table of floor(log2) per length,
+    and both runs read from the flat table in one gather each)."""
+    levels, n = table.shape
+    log2 = np.zeros(n + 1, np.int64)
+    log2[1:] = np.floor(np.log2(np.arange(1, n + 1)))
+    j = log2[i1 - i0 + 1]
+    flat = table.ravel()
+    return np.maximum(flat[j * n + i0], flat[j * n + i1 - np.left_shift(1, j) + 1])
 
 
 def leaf_size(shape_zyx, composite: bool = True) -> int:
@@ -197,27 +209,27 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
     mins, maxs = leaf_stats(data4, backend, leaf) if stats is None else stats
     _check_leaves(mins, data4.shape[:3], leaf)
     ch = mins.shape[-1]
-    hconst = np.zeros(mins.shape[:3] + (4,), dtype=np.float32)
     if pre and ch == 4:
         amax = maxs[..., 3]
         homog = (mins == maxs).all(axis=-1)
-        hconst[...] = mins
+        hconst = mins.astype(np.float32)
     elif pre:
         i0 = mins[..., 0].astype(np.int64) - vbase
         i1 = maxs[..., 0].astype(np.int64) - vbase
         amax = _range_max(_range_max_table(vtab[:, 3]), i0.ravel(), i1.ravel()).reshape(i0.shape)
         homog = i0 == i1
-        hconst[...] = vtab[i0]
+        hconst = np.take(vtab.astype(np.float32), i0, axis=0)
     else:
         k = lut.shape[0]
         i0 = np.clip(np.floor((mins[..., 0] - lut_lo) * lut_scale), 0, k - 1).astype(np.int64)
         i1 = np.clip(np.ceil((maxs[..., 0] - lut_lo) * lut_scale), 0, k - 1).astype(np.int64)
         amax = _range_max(_range_max_table(lut[:, 3]), i0.ravel(), i1.ravel()).reshape(i0.shape)
         homog = (mins == maxs).all(axis=-1)
+        hconst = np.zeros(mins.shape[:3] + (4,), dtype=np.float32)
         hconst[..., :ch] = mins
     empty = amax <= threshold / 255.0
     flag = np.where(empty, LEAF_EMPTY, np.where(homog, LEAF_HOMOGENEOUS, LEAF_SAMPLE)).astype(np.uint8)
-    return Octree(flag, hconst, mins[..., 0].copy(), maxs[..., 0].copy(), amax, leaf, float(threshold))
+    return Octree(flag, hconst, mins[..., 0].copy(), maxs[..., 0].copy(), amax, leaf, float(threshold), ranges=False)
 
 
 def _check_leaves(mins: np.ndarray, shape_zyx, leaf: int) -> None:

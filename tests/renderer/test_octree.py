@@ -177,3 +177,34 @@ def test_pyramid_nodes_hold_their_leaves_range(rng, shape):
             k = off + (z * dims[1] + y) * dims[2] + x
             block = np.s_[z * e:(z + 1) * e, y * e:(y + 1) * e, x * e:(x + 1) * e]
             assert t.pyr_min[k] == mins[block].min() and t.pyr_max[k] == maxs[block].max()
+
+
+def _brute_leaf_node(flag: np.ndarray) -> np.ndarray:
+    """leaf_node by definition: per leaf, over the aligned nodes of 2**l leaves that hold it,
+    the largest level whose leaves (inside the grid) are all empty, else all sampled."""
+    out = np.zeros(flag.shape, np.int8)
+    top = (max(flag.shape) - 1).bit_length() + 1  # the levels up to the single root node
+    for z, y, x in np.ndindex(*flag.shape):
+        empty = busy = -1
+        for lvl in range(top):
+            e = 1 << lvl
+            block = flag[(z >> lvl) * e:((z >> lvl) + 1) * e, (y >> lvl) * e:((y >> lvl) + 1) * e,
+                         (x >> lvl) * e:((x >> lvl) + 1) * e]
+            if (block == octree.LEAF_EMPTY).all():
+                empty = lvl
+            if (block == octree.LEAF_SAMPLE).all():
+                busy = lvl
+        out[z, y, x] = -1 - empty if empty >= 0 else max(busy, 0)
+    return out
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 7), (9, 16, 12)])
+@pytest.mark.parametrize("p_empty", [0.0, 0.5, 0.9, 1.0])
+def test_leaf_node_levels_match_their_definition(rng, shape, p_empty):
+    flag = np.where(rng.random(shape) < p_empty, octree.LEAF_EMPTY,
+                    np.where(rng.random(shape) < 0.2, octree.LEAF_HOMOGENEOUS, octree.LEAF_SAMPLE)).astype(np.uint8)
+    flag[: shape[0] // 2, : shape[1] // 2] = octree.LEAF_EMPTY  # a block of empty space to leap over
+    z = np.zeros(shape)
+    for ranges in (True, False):
+        t = octree.Octree(flag, np.zeros(shape + (4,), np.float32), z, z, z, 4, 0.0, ranges=ranges)
+        assert np.array_equal(t.leaf_node, _brute_leaf_node(flag))
