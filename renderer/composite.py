@@ -79,10 +79,11 @@ def finish(sub: Subframe, shape: tuple[int, int], mode: int, vmin: float, vmax: 
     """Accumulators -> float32 RGBA image [rows, cols, 4] (premultiplied; over black)."""
     img = np.zeros(shape + (4,), dtype=np.float32)
     sl = (slice(sub.row0, sub.row0 + sub.shape[0]), slice(sub.col0, sub.col0 + sub.shape[1]))
-    acc = sub.acc.astype(np.float64)
     if mode in (MODE_OVER_PRE, MODE_OVER_POST):
-        img[sl] = np.clip(acc, 0.0, 1.0)
+        # clipped as stored: 0 and 1 are exact in float32, so this is the float64 clip's result
+        np.clip(sub.acc, 0.0, 1.0, out=img[sl])
         return img
+    acc = sub.acc.astype(np.float64)
     hit = acc[..., 1] > 0
     val = acc[..., 0] / np.where(hit, acc[..., 1], 1.0) if mode == MODE_AVERAGE else acc[..., 0]
     span = vmax - vmin if vmax > vmin else 1.0

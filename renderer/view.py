@@ -96,10 +96,19 @@ def displacement_bound(shears) -> float:
     for s in shears:
         if s.a in (0.0, 1.0, -1.0) and s.b in (0.0, 1.0, -1.0):
             continue
-        s3 = np.array([[1.0, s.a], [0.0, 1.0]])
-        s2 = np.array([[1.0, 0.0], [s.b, 1.0]])
-        total += 0.5 * (np.linalg.norm(s3 @ s2, 2) + np.linalg.norm(s3, 2) + 1.0)
+        # S3 = [[1, a], [0, 1]], S2 = [[1, 0], [b, 1]], S3 S2 = [[1 + a b, a], [b, 1]]
+        total += 0.5 * (norm2x2(1.0 + s.a * s.b, s.a, s.b, 1.0) + norm2x2(1.0, s.a, 0.0, 1.0) + 1.0)
     return total
+
+
+def norm2x2(p: float, q: float, r: float, s: float) -> float:
+    """Spectral norm (largest singular value) of [[p, q], [r, s]], in closed form: the
+    square root of the larger eigenvalue of M^T M, from its trace (the squared Frobenius
+    norm f) and determinant (det M)^2 (what np.linalg.norm(M, 2) computes by an SVD, about
+    100 times slower for one 2 x 2 matrix, per frame)."""
+    f = p * p + q * q + r * r + s * s
+    d = p * s - q * r
+    return math.sqrt(0.5 * (f + math.sqrt(max(f * f - 4.0 * d * d, 0.0))))
 
 
 @dataclass(frozen=True)

@@ -109,3 +109,10 @@ def test_screen_box_constant_scale():
     sizes = {tuple(make_geometry((20, 30, 40), View(a, b, c, fit="sphere")).ns) for a, b, c in angle_triples()}
     arr = np.array(sorted(sizes))
     assert (arr.max(0) - arr.min(0) <= 1).all()
+
+
+def test_norm2x2_is_the_largest_singular_value(rng):
+    from renderer.view import norm2x2
+
+    for m in list(rng.uniform(-2.0, 2.0, (500, 2, 2))) + [np.eye(2), np.zeros((2, 2)), np.array([[1.0, 1.0], [0.0, 1.0]])]:
+        assert norm2x2(*m.ravel()) == pytest.approx(np.linalg.norm(m, 2), rel=1e-12, abs=1e-15)
