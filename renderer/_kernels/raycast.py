@@ -327,16 +327,20 @@ def warp_composite(
                         continue
                     if composite:
                         homogeneous = leaf_flag[bzl, byl, bxl] == LEAF_HOMOGENEOUS
+                # counted per run: every voxel of the run visited and owned, less the unowned
+                # ones and, where the ray stops early, the rest of the run
+                n_visit += last + 1 - sz
+                n_owned += last + 1 - sz
                 for s in range(sz, last + 1):
-                    n_visit += 1
                     if s < zi0 or s > zi1:
                         qz, qx = _unshear(s - o_s[2], ux, ay, by, fy)
                         if qx < lo0 or qx >= hi0:
+                            n_owned -= 1
                             continue
                         qy, qz = _unshear(uy, qz, ax, bx, fx)
                         if qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2:
+                            n_owned -= 1
                             continue
-                    n_owned += 1
                     if zf == ZNONE:
                         zf = s
                     if homogeneous:
@@ -359,6 +363,8 @@ def warp_composite(
                         acc3 += t * b3
                         if acc3 >= ert:
                             done = True
+                            n_visit -= last - s
+                            n_owned -= last - s
                             break
                     elif mode == MODE_OVER_POST:
                         cr, cg, cb, a = lut_rgba(lut, lut_lo, lut_scale, b0)
@@ -377,18 +383,24 @@ def warp_composite(
                         acc3 += t
                         if acc3 >= ert:
                             done = True
+                            n_visit -= last - s
+                            n_owned -= last - s
                             break
                     elif mode == MODE_MIP:
                         if b0 > acc0:
                             acc0 = b0
                         acc1 += 1.0
                         if use_tree and pyr_max[(bzl * nby + byl) * nbx + bxl] <= acc0:
+                            n_visit -= last - s
+                            n_owned -= last - s
                             break  # nothing later in this leaf can raise the maximum
                     elif mode == MODE_MINIP:
                         if b0 < acc0:
                             acc0 = b0
                         acc1 += 1.0
                         if use_tree and pyr_min[(bzl * nby + byl) * nbx + bxl] >= acc0:
+                            n_visit -= last - s
+                            n_owned -= last - s
                             break
                     else:
                         acc0 += b0
