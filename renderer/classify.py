@@ -18,8 +18,17 @@ from .volume import Volume
 
 
 def table(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0):
+    """The TF's lookup table over the volume's value range (``TransferFunction.table``:
+    lut float32 [K, 4], lo, scale), cached per (TF, step): every composite frame asks for
+    it, and a TF change asked twice (the table itself and the per-value table)."""
+    key = ("lut", tf.key, float(step_ratio))
+    hit = volume.cache.get(key)
+    if hit is not None:
+        return hit
     st = volume.stats
-    return tf.table(st["vmin"], st["vmax"], step_ratio)
+    lut, lo, scale = tf.table(st["vmin"], st["vmax"], step_ratio)
+    lut.flags.writeable = False  # shared by every frame of this TF
+    return volume.cache.put(key, (lut, lo, scale))
 
 
 def classify(volume: Volume, tf: TransferFunction, step_ratio: float = 1.0, backend: str = "numba", region=None):

@@ -161,8 +161,11 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region
     light = shade_stage.headlight(geom.R)
     tf = resolve_tf(volume, params.tf) if sc.composite else None
     pre_table = None
+    table_ms = 0.0  # the per-value table is classification: its time goes to that stage
     if sc.composite and params.classification == "pre":
+        clock = Clock()
         pre_table = classify_stage.value_table(volume, tf, sc.step_ratio, backend)
+        table_ms = clock.elapsed()
     # quantised normals where the warp can use them: post-classification, or pre-classified
     # integer scalars (classified per corner); float volumes shade the classified voxels
     exact = params.normals == "exact" or (params.classification == "pre" and pre_table is None)
@@ -170,6 +173,7 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region
     grad, codes, gstage = _gradient_stage(sc, exact)
     per_value = pre_table if (codes is not None or not params.shading) else None
     classes, cstage = _classify_stage(sc, tf, per_value)
+    cstage.ms += table_ms
     data4, stab, sstage = _shade_stage(sc, classes, grad, codes, light, lighting)
     tree, ostage = _octree_stage(sc, tf, classes, data4)
     return FramePlan(
