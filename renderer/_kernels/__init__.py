@@ -1,8 +1,8 @@
 """Private numba kernels.  Each kernel module ``X.py`` has a plain-numpy twin ``X_ref.py``
 with the same signature (less the trailing ``part, nparts`` of a ``threaded`` kernel: a twin
 always does the whole) and semantics; ``tests/renderer/test_kernels.py`` holds them equal.
-``copyprop`` and ``inlinecopy`` are not kernels: they make numba compile them faster
-(installed here)."""
+``copyprop``, ``inlinecopy`` and ``flagvalues`` are not kernels: they make numba compile
+them faster (installed here)."""
 
 import os as _os
 
@@ -16,10 +16,12 @@ if "NUMBA_THREADING_LAYER" not in _os.environ:
     _numba.config.THREADING_LAYER = "workqueue"
 
 from . import copyprop as _copyprop  # noqa: E402  (numba is configured first)
+from . import flagvalues as _flagvalues  # noqa: E402
 from . import inlinecopy as _inlinecopy  # noqa: E402
 
 _copyprop.install()
 _inlinecopy.install()
+_flagvalues.install()
 
 
 def threaded(fn):
