@@ -102,6 +102,8 @@ def warp_composite(
     zf = np.empty((rows, cols), dtype=np.int32)
     counts = np.zeros((rows, 3), dtype=np.int64)
     use_tree = tree is not None
+    if use_tree and mode in (raycast.MODE_MIP, raycast.MODE_MINIP) and not tree.ranges:
+        raise ValueError("MIP / MinIP leaps need a tree with the pyramid's scalar ranges (octree.minmax)")
     t = tree if use_tree else disabled()
     vtab = np.zeros((0, 4), np.float64) if vtab is None else vtab
     grey = bool(vtab.shape[0]) and bool((vtab[:, 0] == vtab[:, 1]).all() and (vtab[:, 1] == vtab[:, 2]).all())

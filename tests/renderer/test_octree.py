@@ -208,3 +208,20 @@ def test_leaf_node_levels_match_their_definition(rng, shape, p_empty):
     for ranges in (True, False):
         t = octree.Octree(flag, np.zeros(shape + (4,), np.float32), z, z, z, 4, 0.0, ranges=ranges)
         assert np.array_equal(t.leaf_node, _brute_leaf_node(flag))
+
+
+def test_composite_trees_skip_the_ranges_that_only_mip_reads(head):
+    """A composite tree has no per-node scalar ranges (a TF change need not build them);
+    the warp refuses it for MIP rather than read placeholders."""
+    from renderer import warp
+    from renderer._kernels import raycast
+    from renderer.view import make_geometry
+
+    data4 = head.data[..., None]
+    tree = octree.build(data4, 0.0, False, lut=np.ones((4, 4), np.float32), lut_lo=0.0, lut_scale=1.0)
+    assert not tree.ranges and tree.pyr_max.size == 1
+    geom = make_geometry(head.shape, RenderParams().view, head.spacing)
+    with pytest.raises(ValueError, match="scalar ranges"):
+        warp.warp_composite(data4, geom, raycast.MODE_MIP, raycast.FILTER_TRILINEAR, tree=tree)
+    mins, maxs = octree.leaf_stats(data4, leaf=octree.leaf_size(data4.shape[:3], composite=False))
+    assert octree.minmax((mins, maxs), data4.shape[:3]).ranges
