@@ -53,7 +53,10 @@ class Octree:
     ``leaf_min``/``leaf_max`` float64 [nbz, nby, nbx]: the scalar range (MIP / MinIP leaps);
     ``leaf_alpha_max``: the largest opacity a sample in the leaf can have;
     ``leaf_node`` int8 [nbz, nby, nbx]: the node a composite ray's run starting in the leaf
-    covers (see :func:`_leaf_nodes`), so the warp looks it up instead of climbing the pyramid.
+    covers (see :func:`_leaf_nodes`), so the warp looks it up instead of climbing the pyramid;
+    ``leaf_dist`` int8 [nbz, nby, nbx]: with ``distances``, an empty leaf's Chebyshev distance
+    to the nearest leaf that is not empty (:func:`_empty_distance`), else 0: the warp's leap
+    out of the cube of empty leaves around it.
     """
 
     flag: np.ndarray
@@ -69,7 +72,9 @@ class Octree:
     pyr_min: np.ndarray = None  # type: ignore[assignment]
     pyr_max: np.ndarray = None  # type: ignore[assignment]
     leaf_node: np.ndarray = None  # type: ignore[assignment]
+    leaf_dist: np.ndarray = None  # type: ignore[assignment]
     ranges: bool = True
+    distances: bool = False
 
     def __post_init__(self) -> None:
         """The node pyramid over the leaves (level l: nodes of 2**l leaves per axis), flat;
@@ -94,6 +99,9 @@ class Octree:
         else:
             self.pyr_min = self.pyr_max = np.zeros(1)
         self.leaf_node = _leaf_nodes(bits)
+        if self.leaf_dist is None:
+            empty = self.flag == LEAF_EMPTY
+            self.leaf_dist = _empty_distance(empty) if self.distances else np.zeros(empty.shape, np.int8)
 
     @property
     def leaf_shift(self) -> int:
@@ -137,6 +145,31 @@ def _leaf_nodes(bits: list[np.ndarray]) -> np.ndarray:
     n_empty = acc & 0xFF
     n_busy = acc >> 8
     return np.where(n_empty > 0, -n_empty, np.maximum(n_busy - 1, 0)).astype(np.int8)
+
+
+def _empty_distance(empty: np.ndarray) -> np.ndarray:
+    """int8 per leaf: for an empty leaf the Chebyshev distance d (in leaves) to the nearest
+    leaf that is not empty, so the (2d - 1)^3 leaves around it are all empty; 127 where
+    there is none within 126; 0 for the leaves that are not empty.  The non-empty leaves
+    are grown by one leaf in every direction per step (a separable 3x3x3 dilation), and a
+    leaf reached at step d is at distance d."""
+    dist = np.zeros(empty.shape, np.int8)
+    reach = ~empty
+    dist[empty] = 127
+    for d in range(1, 127):
+        if reach.all():
+            break
+        grown = reach
+        for axis in range(3):
+            g = grown.copy()
+            lo, hi = [slice(None)] * 3, [slice(None)] * 3
+            lo[axis], hi[axis] = slice(1, None), slice(None, -1)
+            g[tuple(lo)] |= grown[tuple(hi)]
+            g[tuple(hi)] |= grown[tuple(lo)]
+            grown = g
+        dist[grown & ~reach] = d
+        reach = grown
+    return dist
 
 
 def _halve(a: np.ndarray, pad, op) -> np.ndarray:
@@ -229,7 +262,10 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
         hconst[..., :ch] = mins
     empty = amax <= threshold / 255.0
     flag = np.where(empty, LEAF_EMPTY, np.where(homog, LEAF_HOMOGENEOUS, LEAF_SAMPLE)).astype(np.uint8)
-    return Octree(flag, hconst, mins[..., 0].copy(), maxs[..., 0].copy(), amax, leaf, float(threshold), ranges=False)
+    # the distance leaps paid on the large volumes' leaves (edge 8) and not on the small ones'
+    # (docs/performance.md, seventh round)
+    return Octree(flag, hconst, mins[..., 0].copy(), maxs[..., 0].copy(), amax, leaf, float(threshold), ranges=False,
+                  distances=leaf == LEAF)
 
 
 def _check_leaves(mins: np.ndarray, shape_zyx, leaf: int) -> None:

@@ -18,7 +18,8 @@ Empty space, per ray.  With ``use_tree`` the ray is cut into runs of one octree 
 it reads).  The leaf of a run's first sample is found exactly as for a single sample; if the
 leaf can be skipped (empty, or for MIP / MinIP a maximum (minimum) that cannot change the
 ray's running value) the ray climbs to the largest such node of the pyramid and leaps to
-where it leaves it; otherwise it samples to the exit of the leaf, or (composite modes) of
+where it leaves it (composite modes: or, if that is farther, where it leaves the cube of
+empty leaves around the leaf, from a per-leaf Chebyshev distance); otherwise it samples to the exit of the leaf, or (composite modes) of
 the largest node all of whose leaves are plain sampled leaves.  A run ends 1e-7 of a step
 before the exit, so a sample on a face is re-tested on its own.  Homogeneous leaves yield
 their constant.
@@ -115,6 +116,22 @@ def _exit_t(p0, idp, b, bsize, nb):
 
 
 @helper
+def _cube_exit(p0, idp, b, d, bsize, nb):
+    """Ray parameter where p0 + t dp leaves the leaves b - d + 1 .. b + d - 1 (edge
+    ``bsize``) along one axis; as in :func:`_exit_t`, the first and last leaves extend to
+    -inf and +inf."""
+    if idp > 0.0:
+        if b + d >= nb:
+            return np.inf
+        return ((b + d) * bsize - p0) * idp
+    if idp < 0.0:
+        if b + 1 - d <= 0:
+            return np.inf
+        return ((b + 1 - d) * bsize - p0) * idp
+    return np.inf
+
+
+@helper
 def _inverse(d):
     return 1.0 / d if abs(d) > 1e-12 else 0.0
 
@@ -153,7 +170,7 @@ def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,
     shading, light, ka, kd, ks, shininess, ert,
-    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, pyr_min, pyr_max,
+    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, pyr_min, pyr_max,
     row0, col0, out, zfirst, counts, part, nparts,
 ):
     """Render rows ``part, part + nparts, ...`` of a window of the screen: ``out[r, c]`` is
@@ -213,6 +230,11 @@ def warp_composite(
         Composite modes, per leaf: ``-1 - l`` for an empty leaf (leap over its largest
         all-empty node, at level l), else the level of the largest node around it whose
         leaves are all sampled (``LEAF_SAMPLE``): a run goes on to that node's exit.
+    leaf_dist : int8 [nbz, nby, nbx]
+        Composite modes, per empty leaf: the Chebyshev distance d (in leaves) to the nearest
+        leaf that is not empty, so the (2d - 1)^3 leaves around it are all empty (127: at
+        least that far; 0 where not computed).  With d > 1 the ray leaps out of that cube
+        too, wherever that takes it farther than the node.
     pyr_min, pyr_max : float64 [sum of level sizes]
         Scalar range per node, for the MIP / MinIP leaps.
     row0, col0 : int
@@ -315,7 +337,17 @@ def warp_composite(
                     edge = bsize << node
                     t = _exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
                     t = min(t, _exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
-                    t = min(t, _exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0])) + o_s[2]
+                    t = min(t, _exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0]))
+                    if composite and lev >= 0:
+                        # an empty leaf: the cube of empty leaves around it may reach farther
+                        d = np.int64(leaf_dist[bzl, byl, bxl])
+                        if d > 1:
+                            tc = _cube_exit(px0, idpx, bxl, d, bsize, nbx)
+                            tc = min(tc, _cube_exit(py0, idpy, byl, d, bsize, nby))
+                            tc = min(tc, _cube_exit(pz0, idpz, bzl, d, bsize, nbz))
+                            if tc > t:
+                                t = tc
+                    t += o_s[2]
                     if t - _RUN_EPS < z_end + 1.0:
                         last = int(math.ceil(t - _RUN_EPS)) - 1
                         if last < sz:

@@ -225,3 +225,38 @@ def test_composite_trees_skip_the_ranges_that_only_mip_reads(head):
         warp.warp_composite(data4, geom, raycast.MODE_MIP, raycast.FILTER_TRILINEAR, tree=tree)
     mins, maxs = octree.leaf_stats(data4, leaf=octree.leaf_size(data4.shape[:3], composite=False))
     assert octree.minmax((mins, maxs), data4.shape[:3]).ranges
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (4, 6, 5), (9, 16, 12)])
+@pytest.mark.parametrize("p_empty", [0.5, 0.95, 1.0])
+def test_empty_distance_is_the_chebyshev_distance_to_a_non_empty_leaf(rng, shape, p_empty):
+    empty = rng.random(shape) < p_empty
+    empty[: shape[0] // 2 + 1, : shape[1] // 2 + 1] = True  # room for long leaps
+    got = octree._empty_distance(empty)
+    full = np.argwhere(~empty)
+    for idx in np.ndindex(*shape):
+        if not empty[idx]:
+            assert got[idx] == 0
+        elif len(full) == 0:
+            assert got[idx] == 127
+        else:
+            assert got[idx] == np.abs(full - np.array(idx)).max(axis=1).min()
+
+
+def test_distance_leaps_change_nothing_and_leap_farther(leaf, monkeypatch):
+    """A sphere in a large empty box: the leaps out of the cube of empty leaves skip only
+    empty space (the image is the one without the octree, and the one with the node leaps
+    alone) and, on the large volumes' leaves, visit fewer screen voxels than those."""
+    big = np.zeros((40, 44, 48), np.float32)
+    big[12:28, 14:30, 16:32] = sphere(16)[0]
+    p = RenderParams(30, -20, 75, tf="grey", octree="on")
+    on = render(Volume(big), p)
+    off = render(Volume(big), p.with_(octree="off"))
+    monkeypatch.setattr(octree, "_empty_distance", lambda empty: np.zeros(empty.shape, np.int8))
+    nodes = render(Volume(big), p)
+    assert np.abs(on.image - off.image).max() <= TOL
+    assert np.array_equal(on.image, nodes.image)
+    if leaf == octree.LEAF:
+        assert on.visited < nodes.visited
+    else:
+        assert on.visited == nodes.visited  # small volumes' trees have no distances
