@@ -6,7 +6,10 @@ cover every voxel a sample inside it can touch (a one-voxel ghost on the high si
 is **empty** when its largest opacity is <= ``threshold / 255`` (the threshold is on the
 volume's 0-255 scale, as in the paper's Table 2).  The warp walks each ray leaf by leaf
 (:mod:`renderer._kernels.raycast`), so the paper's hierarchy is not needed for the leaps:
-a ray crosses a few dozen leaves where it takes hundreds of samples.  Homogeneous leaves
+a ray crosses a few dozen leaves where it takes hundreds of samples.  A pyramid of nodes
+over the leaves lets a ray leap over a whole all-empty node; on the large volumes' leaves an
+empty leaf also knows its Chebyshev distance to the nearest non-empty one, so a ray can leap
+out of the cube of empty leaves around it where that reaches farther.  Homogeneous leaves
 (every channel constant) yield their constant without per-voxel reconstruction.
 
 Exactness: at threshold 0 an empty leaf holds only opacity 0, so every skipped sample would
