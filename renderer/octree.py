@@ -86,7 +86,8 @@ class Octree:
         if self.pyr_off is not None:
             return
         # bit 0: every leaf of the node is empty; bit 1: every leaf is sampled (LEAF_SAMPLE)
-        bits = [(self.flag == LEAF_EMPTY) | ((self.flag == LEAF_SAMPLE) << 1).astype(np.uint8)]
+        empty = self.flag == LEAF_EMPTY
+        bits = [empty | ((self.flag == LEAF_SAMPLE) << 1).astype(np.uint8)]
         lo, hi = [self.leaf_min], [self.leaf_max]
         while bits[-1].size > 1:
             bits.append(_halve(bits[-1], 3, np.bitwise_and))
@@ -103,7 +104,6 @@ class Octree:
             self.pyr_min = self.pyr_max = np.zeros(1)
         self.leaf_node = _leaf_nodes(bits)
         if self.leaf_dist is None:
-            empty = self.flag == LEAF_EMPTY
             self.leaf_dist = _empty_distance(empty) if self.distances else np.zeros(empty.shape, np.int8)
 
     @property
@@ -205,7 +205,7 @@ def _range_max(table: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
     """max(values[i0..i1]) elementwise (inclusive), i0 <= i1: the larger of the two runs of
     2**j values that start at i0 and end at i1 (j from a table of floor(log2) per length,
     and both runs read from the flat table in one gather each)."""
-    levels, n = table.shape
+    n = table.shape[1]
     log2 = np.zeros(n + 1, np.int64)
     log2[1:] = np.floor(np.log2(np.arange(1, n + 1)))
     j = log2[i1 - i0 + 1]
