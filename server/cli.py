@@ -9,13 +9,14 @@ import sys
 
 #: Flags (argparse dest) that map one-to-one onto Settings fields.
 SETTINGS_FLAGS = ("volumes", "workers", "socket", "render_tcp", "queue_length", "numba_threads", "host", "port", "split",
-                  "data_root", "dask_scheduler", "dask_replicas", "dask_merge")
+                  "data_root", "dask_scheduler", "dask_replicas", "dask_merge", "event_loop")
 
 #: Flags written from their Settings field (type, choices, help): dest -> flag.
-FIELD_FLAGS = {"dask_scheduler": "--dask", "dask_replicas": "--dask-replicas", "dask_merge": "--dask-merge"}
+FIELD_FLAGS = {"dask_scheduler": "--dask", "dask_replicas": "--dask-replicas", "dask_merge": "--dask-merge",
+               "event_loop": "--event-loop"}
 
 
-def _field_flag(ap: argparse.ArgumentParser, dest: str, flag: str) -> None:
+def field_flag(ap: argparse.ArgumentParser, dest: str, flag: str) -> None:
     """A flag generated from ``Settings.<dest>``: its type, choices and description."""
     import typing
 
@@ -51,7 +52,7 @@ def add_server_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--data-root", default=None,
                     help="where uploads are stored (default: PERMWEB_DATA_ROOT or ~/.cache/permweb/volumes)")
     for dest, flag in FIELD_FLAGS.items():
-        _field_flag(ap, dest, flag)
+        field_flag(ap, dest, flag)
     ap.add_argument("--log-level", default="INFO")
 
 

@@ -32,6 +32,8 @@ docker-compose services and the tests agree on names and defaults:
   PERMWEB_DASK_REPLICAS   extra copies of each brick on the cluster (0 or 1)
   PERMWEB_DASK_MERGE      cluster (k-d tree of merge tasks on the workers) | client
   PERMWEB_DASK_CONNECT_TIMEOUT  seconds to reach the Dask scheduler before answering 503
+  PERMWEB_EVENT_LOOP      uvloop (default) | asyncio: the event loop of both tiers (the
+                          render server's and uvicorn's); asyncio is the fallback switch
 
 Why the data root defaults to the user's cache rather than the repository's ./data: the
 package also runs installed (no repository, maybe a read-only site-packages), the render
@@ -74,6 +76,12 @@ def default_data_root() -> str:
 DASK_MERGES = ("client", "cluster")
 DASK_MERGE = "client"
 
+#: The event loops both tiers can run on.  uvloop (libuv) is the default: it takes a few
+#: tenths of a millisecond off each hop of a request (docs/performance.md, eighth round).
+#: The render server forks its workers from inside the running loop either way; the child
+#: closes the loop's descriptors and never runs it (server.supervisor.after_fork).
+EVENT_LOOPS = ("uvloop", "asyncio")
+
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PERMWEB_", extra="ignore")
@@ -104,6 +112,7 @@ class Settings(BaseSettings):
     dask_replicas: int = Field(0, ge=0, le=1, description="extra copy of each brick on another Dask worker (0 or 1)")
     dask_merge: Literal[DASK_MERGES] = Field(DASK_MERGE, description="where the bricks' subframes are merged")
     dask_connect_timeout: float = Field(3.0, gt=0, description="seconds to reach the Dask scheduler")
+    event_loop: Literal[EVENT_LOOPS] = Field("uvloop", description="event loop of the render server and the web tier")
 
     @field_validator("volumes", mode="before")
     @classmethod
@@ -132,6 +141,17 @@ class Settings(BaseSettings):
         if v is not None and "://" not in v:
             raise ValueError(f"dask_scheduler must be an address like tcp://HOST:8786, got {v!r}")
         return v
+
+    def run_loop(self, main) -> None:
+        """Run coroutine ``main`` to completion on the configured event loop."""
+        if self.event_loop == "uvloop":
+            import uvloop
+
+            uvloop.run(main)
+        else:
+            import asyncio
+
+            asyncio.run(main)
 
     @property
     def render_address(self) -> str:

@@ -192,6 +192,7 @@ class RenderServer:
             "volume_bytes": self.store.nbytes,
             "calibrations": self.calibrations.status(),
             "addresses": [str(a) for a in self.addresses],
+            "event_loop": type(asyncio.get_running_loop()).__module__.split(".")[0],  # uvloop | asyncio
         }
         if self.dask:
             st["dask"] = self.supervisor.status()
@@ -297,7 +298,7 @@ def run(settings: Settings, log_level: str = "INFO") -> int:
             srv.store.close()  # the volumes loaded before the bad one
         return 2
     try:
-        asyncio.run(srv.serve_forever())
+        settings.run_loop(srv.serve_forever())
     except RuntimeError as e:
         log.error("%s", e)
         srv.store.close()

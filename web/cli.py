@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", required=True)
     r.set_defaults(func=cmd_render)
 
-    from server.cli import add_server_options
+    from server.cli import FIELD_FLAGS, add_server_options, field_flag
 
     rs = sub.add_parser("render-server", help="run the persistent render server (forks render workers)")
     add_server_options(rs)
@@ -102,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--render-tcp", default=None, metavar="127.0.0.1:PORT", help="render server TCP loopback address")
     w.add_argument("--data-root", default=None, help="where uploads are stored (default: PERMWEB_DATA_ROOT or ~/.cache/permweb/volumes)")
     w.add_argument("--log-level", default="INFO")
+    field_flag(w, "event_loop", FIELD_FLAGS["event_loop"])
     w.set_defaults(func=cmd_web)
 
     from web.loadtest import add_parser as add_loadtest

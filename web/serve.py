@@ -77,7 +77,7 @@ def run_web(s: Settings, log_level: str = "info") -> None:
         access.setLevel(logging.INFO)
         access.propagate = False
     config = uvicorn.Config(create_app(s), host=s.host, port=s.port, log_level=log_level.lower(),
-                            timeout_graceful_shutdown=5, access_log=False)
+                            timeout_graceful_shutdown=5, access_log=False, loop=s.event_loop)
     previous = signal.signal(signal.SIGTERM, _terminated)  # uvicorn re-raises the signal after its shutdown
     try:
         uvicorn.Server(config).run()

@@ -40,6 +40,7 @@ def _slow_in_thread(rs, results: list, params=SLOW):
 
 def test_volumes_live_in_shared_memory_once(rs):
     st = rs.status(memory=True)
+    assert st["event_loop"] == "uvloop"  # the default (server/config.py); the fallback is tested below
     assert st["volumes"] == ["mri_head", "ball32"]
     blocks = sorted(f for f in os.listdir("/dev/shm") if f.startswith(f"permweb-{st['pid']}-"))
     assert len(blocks) == 2, blocks
@@ -167,6 +168,27 @@ def test_timeout_kills_and_replaces_the_worker_and_shutdown_cleans_up(tmp_path, 
     finally:
         srv.stop()
     assert srv.proc.returncode == 0
+    assert not [f for f in os.listdir("/dev/shm") if f.startswith(f"permweb-{pid}-")]
+    assert not os.path.exists(srv.socket_path)
+
+
+def test_stdlib_event_loop_fallback_serves_forks_and_stops_cleanly(tmp_path, phantom_path):
+    """PERMWEB_EVENT_LOOP=asyncio: both tiers on the standard library's loop; a killed
+    worker is forked again from inside it, and the stop leaves no block or socket behind."""
+    import httpx
+
+    from server.testing import running_stack
+
+    env = {"PERMWEB_EVENT_LOOP": "asyncio"}
+    with running_stack(tmp_path, [phantom_path], workers=1, extra_env=env) as (srv, web):
+        pid = srv.status()["pid"]
+        assert srv.status()["event_loop"] == "asyncio"
+        [old] = [w["pid"] for w in srv.status()["workers"]]
+        os.kill(old, signal.SIGKILL)
+        srv.wait_ready(exclude_pids={old})
+        r = httpx.get(f"{web.url}/api/v1/render", params={"volume": "ball32", "mode": "mip"}, timeout=120)
+        assert r.status_code == 200 and r.content[:8] == b"\x89PNG\r\n\x1a\n"
+    assert srv.proc.returncode == 0 and web.proc.returncode == 0
     assert not [f for f in os.listdir("/dev/shm") if f.startswith(f"permweb-{pid}-")]
     assert not os.path.exists(srv.socket_path)
 

@@ -67,8 +67,11 @@ def test_request_id_and_metrics(busy_stack):
     r = httpx.get(web.url + "/api/v1/render", params={"volume": "ball32", "size": 32}, headers={"X-Request-Id": "abc-123"},
                   timeout=120)
     assert r.status_code == 200 and r.headers["x-request-id"] == "abc-123"
-    r = httpx.get(web.url + "/api/v1/render", params={"volume": "nope"}, headers={"X-Request-Id": "../bad id\x7f"}, timeout=60)
+    r = httpx.get(web.url + "/api/v1/render", params={"volume": "nope"}, headers={"X-Request-Id": "../bad id"}, timeout=60)
     assert r.status_code == 404 and re.fullmatch(r"[0-9a-f]{32}", r.headers["x-request-id"])  # not echoed: a new id
+    # a control character is not HTTP at all: uvicorn's parser (httptools) refuses the request
+    r = httpx.get(web.url + "/api/v1/render", params={"volume": "nope"}, headers={"X-Request-Id": "bad\x7f"}, timeout=60)
+    assert r.status_code == 400 and "bad" not in r.headers.get("x-request-id", "")
     assert httpx.get(web.url + "/health", timeout=10).headers["x-request-id"]
     m = httpx.get(web.url + "/metrics", timeout=30)
     assert m.status_code == 200 and m.headers["content-type"].startswith("text/plain")
