@@ -1,13 +1,16 @@
 """Dependencies shared by the routes (as in the FastAPI full-stack template's api/deps.py):
 the settings, the render-server client and the upload storage live on ``app.state``, set by the lifespan.
 They are ``async`` only so that FastAPI calls them inline: a plain ``def`` dependency runs in
-its thread pool, a thread round trip per dependency per request for reading an attribute."""
+its thread pool, a thread round trip per dependency per request for reading an attribute.
+:func:`query_model` validates a query string as one pydantic model (the GET routes)."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ValidationError
 
 from server.config import Settings
 from server.storage import Storage
@@ -29,3 +32,35 @@ async def get_storage(request: Request) -> Storage:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StorageDep = Annotated[Storage, Depends(get_storage)]
 ClientDep = Annotated[RenderClient, Depends(get_client)]
+
+
+def query_model(model: type[BaseModel]):
+    """``Depends`` that validates the query string as ``model`` (what FastAPI does for an
+    ``Annotated[model, Query()]`` parameter, with the same 422: loc ``["query", field]``).
+
+    Why not FastAPI's own: its query-model path inspects every field's annotation on every
+    request (sequence or not, aliases), about 0.5 ms for the 27 render fields, where
+    pydantic-core validates the whole dict in tens of microseconds.  A repeated key counts
+    once (its last value), as FastAPI reads a non-list field.  The route declares the
+    parameters in its schema with ``openapi_extra=query_openapi(model)``."""
+
+    async def validated(request: Request):
+        try:
+            return model.model_validate(dict(request.query_params))
+        except ValidationError as e:
+            raise RequestValidationError([{**err, "loc": ("query", *err["loc"])} for err in e.errors(include_url=False)]) from None
+
+    return Depends(validated)
+
+
+def query_openapi(model: type[BaseModel]) -> dict:
+    """The route's ``openapi_extra``: one query parameter per field of ``model``, as FastAPI
+    would list them for ``Annotated[model, Query()]`` (the field's JSON schema, required or not)."""
+    props = model.model_json_schema()["properties"]
+    params = []
+    for name, f in model.model_fields.items():
+        p = {"name": name, "in": "query", "required": f.is_required(), "schema": props[name]}
+        if f.description:
+            p["description"] = f.description
+        params.append(p)
+    return {"parameters": params}

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter
 
-from web.api.deps import ClientDep
+from web.api.deps import ClientDep, query_model, query_openapi
 from web.errors import field_error, unprocessable
 from web.models import SceneQuery
 
@@ -26,8 +26,9 @@ router = APIRouter(tags=["quality"])
 
 @router.get("/quality/{volume}", summary="Calibration table of a volume for a scene (quality=auto chooses from it)",
             responses={404: {"description": "unknown volume"}, 422: {"description": "a scene parameter is invalid"},
-                       503: {"description": "render server unreachable or busy"}})
-async def quality_table(volume: str, q: Annotated[SceneQuery, Query()], client: ClientDep):
+                       503: {"description": "render server unreachable or busy"}},
+            openapi_extra=query_openapi(SceneQuery))
+async def quality_table(volume: str, q: Annotated[SceneQuery, query_model(SceneQuery)], client: ClientDep):
     cross = q.cross_field_errors("query")
     if cross:
         return unprocessable([field_error(f, msg, where="query") for f, msg in cross])

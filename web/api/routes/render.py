@@ -27,11 +27,11 @@ import asyncio
 import contextlib
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Request, Response
 
 from renderer.image import media_type
 from server.scene import header_value
-from web.api.deps import ClientDep, SettingsDep
+from web.api.deps import ClientDep, SettingsDep, query_model, query_openapi
 from web.errors import field_error, unprocessable
 from web.models import RenderBody, RenderRequest
 from web.observability import note_render
@@ -109,8 +109,10 @@ async def render_response(request: Request, q: RenderRequest | RenderBody, clien
     return Response(content=m.payload, media_type=media_type(q.format), headers=headers)
 
 
-@router.get("/render", responses=IMAGE_RESPONSES, response_class=Response, summary="Render (query parameters)")
-async def render_get(request: Request, q: Annotated[RenderRequest, Query()], client: ClientDep, settings: SettingsDep):
+@router.get("/render", responses=IMAGE_RESPONSES, response_class=Response, summary="Render (query parameters)",
+            openapi_extra=query_openapi(RenderRequest))
+async def render_get(request: Request, q: Annotated[RenderRequest, query_model(RenderRequest)], client: ClientDep,
+                     settings: SettingsDep):
     return await render_response(request, q, client, settings, "query")
 
 

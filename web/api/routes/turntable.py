@@ -24,12 +24,12 @@ import uuid
 from collections import OrderedDict
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 from PIL import Image
 from pydantic import Field, create_model
 
-from web.api.deps import ClientDep, SettingsDep
+from web.api.deps import ClientDep, SettingsDep, query_model, query_openapi
 from web.api.routes.render import render_header, until_disconnected
 from web.client import RenderServerBusy
 from web.errors import unprocessable
@@ -127,8 +127,10 @@ def assemble_gif(pngs: list[bytes], duration_ms: int) -> bytes:
             responses={200: {"content": {"image/gif": {}}, "description": "the animated GIF"},
                        404: {"description": "unknown volume"}, 409: {"description": "the job id is running"},
                        422: {"description": "a parameter is invalid"}, 503: {"description": "render server busy"},
-                       504: {"description": "a frame took longer than the render server's limit"}})
-async def turntable(request: Request, q: Annotated[TurntableQuery, Query()], client: ClientDep, settings: SettingsDep):
+                       504: {"description": "a frame took longer than the render server's limit"}},
+            openapi_extra=query_openapi(TurntableQuery))
+async def turntable(request: Request, q: Annotated[TurntableQuery, query_model(TurntableQuery)], client: ClientDep,
+                    settings: SettingsDep):
     header, errors = render_header(q, settings, "query")
     if errors:
         return unprocessable(errors)
