@@ -40,13 +40,21 @@ def query_model(model: type[BaseModel]):
 
     Why not FastAPI's own: its query-model path inspects every field's annotation on every
     request (sequence or not, aliases), about 0.5 ms for the 27 render fields, where
-    pydantic-core validates the whole dict in tens of microseconds.  A repeated key counts
-    once (its last value), as FastAPI reads a non-list field.  The route declares the
-    parameters in its schema with ``openapi_extra=query_openapi(model)``."""
+    pydantic-core validates the whole dict in tens of microseconds.  As FastAPI reads
+    them, a field's repeated key counts once (its last value) and an unknown repeated key
+    is the list of its values.  The route declares the parameters in its schema with
+    ``openapi_extra=query_openapi(model)``."""
+    fields = frozenset(model.model_fields)
 
     async def validated(request: Request):
+        given: dict = {}
+        for k, v in request.query_params.multi_items():
+            if k in given and k not in fields:
+                given[k] = (given[k] if isinstance(given[k], list) else [given[k]]) + [v]
+            else:
+                given[k] = v
         try:
-            return model.model_validate(dict(request.query_params))
+            return model.model_validate(given)
         except ValidationError as e:
             raise RequestValidationError([{**err, "loc": ("query", *err["loc"])} for err in e.errors(include_url=False)]) from None
 
