@@ -29,6 +29,8 @@ the render record.
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -115,8 +117,9 @@ class Octree:
         """bool [nbz, nby, nbx]: leaves that are sampled (not empty)."""
         return self.flag != LEAF_EMPTY
 
-    @property
+    @functools.cached_property
     def empty_fraction(self) -> float:
+        """The fraction of leaves that are empty (once per tree: the flags do not change)."""
         return float((self.flag == LEAF_EMPTY).mean()) if self.flag.size else 0.0
 
     def nonempty_voxels(self, shape_zyx) -> int:

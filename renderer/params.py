@@ -137,11 +137,16 @@ def kernel_mode(params: RenderParams) -> int:
 
 
 def resolve_tf(volume: Volume, tf: str | TransferFunction) -> TransferFunction:
-    """``tf`` itself, or the named preset placed by ``volume``'s value range and percentiles."""
+    """``tf`` itself, or the named preset placed by ``volume``'s value range and percentiles
+    (built once per volume and preset: a TransferFunction is immutable)."""
     if isinstance(tf, TransferFunction):
         return tf
-    st = volume.stats
-    return preset(tf, st["vmin"], st["vmax"], st)
+    key = ("preset", tf)
+    hit = volume.cache.get(key)
+    if hit is None:
+        st = volume.stats
+        hit = volume.cache.put(key, preset(tf, st["vmin"], st["vmax"], st))
+    return hit
 
 
 def coerce_inputs(volume, params: RenderParams | None, kw: dict) -> tuple[Volume, RenderParams]:

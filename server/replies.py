@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import os
-from dataclasses import asdict
 
 import numpy as np
 
@@ -27,7 +26,7 @@ def frame_header(job: str, *, threads: int, render_ms: float, frame_ms: float, e
         "render_ms": round(render_ms, 3),
         "frame_ms": round(frame_ms, 3),
         "encode_ms": round(encode_ms, 3),
-        "stages": [asdict(s) for s in stages],
+        "stages": [dict(vars(s)) for s in stages],  # flat records: no deep copy (dataclasses.asdict)
         "stages_header": ", ".join(f"{s.name}={s.status}" for s in stages),
         "native_shape": list(image_shape[:2]),
         "grey": bool(grey),
@@ -44,7 +43,7 @@ def encode_brick(part, grid, **header) -> tuple[dict, bytes]:
     zf = np.ascontiguousarray(sub.zfirst, dtype=np.int32)
     h = {**header, "pid": os.getpid(), "index": part.index, "grid": list(grid), "row0": int(sub.row0),
          "col0": int(sub.col0), "acc_shape": list(acc.shape), "owned": int(sub.owned), "visited": int(sub.visited),
-         "stages": [asdict(s) for s in part.stages], "ms": round(part.ms, 3), "grey": bool(part.grey)}
+         "stages": [dict(vars(s)) for s in part.stages], "ms": round(part.ms, 3), "grey": bool(part.grey)}
     return h, acc.tobytes() + zf.tobytes()
 
 
