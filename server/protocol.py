@@ -296,9 +296,10 @@ class Address:
         return f"unix:{self.path}" if self.is_unix else f"tcp:{self.host}:{self.port}"
 
     async def open(self, timeout: float = 5.0):
-        if self.is_unix:
-            return await asyncio.wait_for(asyncio.open_unix_connection(self.path, limit=1 << 20), timeout)
-        return await asyncio.wait_for(asyncio.open_connection(self.host, self.port, limit=1 << 20), timeout)
+        async with asyncio.timeout(timeout):  # in this task: wait_for would start another one per call
+            if self.is_unix:
+                return await asyncio.open_unix_connection(self.path, limit=1 << 20)
+            return await asyncio.open_connection(self.host, self.port, limit=1 << 20)
 
     def connect(self, timeout: float = 5.0) -> socket.socket:
         if self.is_unix:

@@ -122,7 +122,8 @@ class RenderServer:
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
             try:
-                m = await asyncio.wait_for(read_message(reader), 30.0)
+                async with asyncio.timeout(30.0):
+                    m = await read_message(reader)
             except ProtocolError as e:
                 self.stats["protocol_errors"] += 1
                 await _send(writer, error(e.code, str(e)))

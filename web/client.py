@@ -50,7 +50,8 @@ class RenderClient:
             raise RenderServerUnavailable(f"render server at {self.address} is not reachable: {why}") from None
         try:
             await write_message(writer, msg_type, header)
-            m = await asyncio.wait_for(read_message(reader), timeout or self.timeout)
+            async with asyncio.timeout(timeout or self.timeout):
+                m = await read_message(reader)
         except asyncio.TimeoutError:
             raise RenderServerUnavailable(f"render server at {self.address} did not answer within {timeout or self.timeout:g} s") from None
         except (OSError, ProtocolError) as e:
