@@ -37,28 +37,63 @@ RAMP = [[0, 0, 0, 0, 0], [12.75, 0.05, 0.05, 0.05, 0.0], [255, 1, 1, 1, 0.2]]
 
 
 def overhead(tmp: Path, frames: int) -> None:
+    """wall - X-Render-Ms per request through two HTTP clients, alternated frame by frame
+    on one stack: httpx (the issue's figure) and the standard library's http.client (a
+    leaner client: the difference is the client's own time), each with a kept-alive
+    connection, and the ``GET /health`` floor of both.  The reply headers split the rest:
+    encode (in the worker), the render server (wall inside it besides render and encode),
+    and the web tier + client (wall - X-Server-Ms)."""
+    import http.client
+    from urllib.parse import urlencode
+
     import httpx
 
     print("\n## Service overhead: head, shaded, 256^2 PNG, 2 workers")
     with running_stack(tmp / "overhead", ["mri_head"], workers=2) as (rs, web):
         url = f"{web.url}/api/v1/render"
         q = {"volume": "mri_head", "rx": 90, "tf": "mri_head", "shading": "true", "size": 256, "format": "png"}
-        rows = []
+        rows = {"httpx": [], "http.client": []}
+        health = {"httpx": [], "http.client": []}
+        conn = http.client.HTTPConnection("127.0.0.1", web.port, timeout=60)
+
+        def stdlib_get(path: str):
+            conn.request("GET", path)
+            r = conn.getresponse()
+            body = r.read()
+            if r.status != 200:
+                raise RuntimeError(f"{path}: HTTP {r.status} {body[:200]!r}")
+            return r.headers
+
         with httpx.Client(timeout=60) as c:
             for i in range(frames + 3):
                 q["rz"] = float(i)  # a new view each time: nothing cached but the volume's PPS
-                t0 = time.perf_counter()
-                r = c.get(url, params=q)
-                wall = (time.perf_counter() - t0) * 1e3
-                r.raise_for_status()
-                if i >= 3:
-                    rows.append((wall, float(r.headers["X-Render-Ms"]), float(r.headers.get("X-Encode-Ms", 0))))
-        w = statistics.median(x[0] for x in rows)
-        rm = statistics.median(x[1] for x in rows)
-        em = statistics.median(x[2] for x in rows)
-        ov = statistics.median(x[0] - x[1] for x in rows)
-        print(f"| frames | HTTP wall ms | X-Render-Ms | X-Encode-Ms | wall - render ms |\n|---|---|---|---|---|\n"
-              f"| {len(rows)} | {w:.1f} | {rm:.1f} | {em:.1f} | {ov:.1f} |")
+                for name in (("httpx", "http.client") if i % 2 == 0 else ("http.client", "httpx")):
+                    t0 = time.perf_counter()
+                    if name == "httpx":
+                        r = c.get(url, params=q)
+                        r.raise_for_status()
+                        h = r.headers
+                    else:
+                        h = stdlib_get("/api/v1/render?" + urlencode(q))
+                    wall = (time.perf_counter() - t0) * 1e3
+                    t0 = time.perf_counter()
+                    if name == "httpx":
+                        c.get(f"{web.url}/health").raise_for_status()
+                    else:
+                        stdlib_get("/health")
+                    hl = (time.perf_counter() - t0) * 1e3
+                    if i >= 3:
+                        rows[name].append((wall, float(h["X-Render-Ms"]), float(h.get("X-Encode-Ms", 0)),
+                                           float(h["X-Server-Ms"])))
+                        health[name].append(hl)
+        conn.close()
+        print("| client | frames | HTTP wall ms | X-Render-Ms | X-Encode-Ms | render server besides render + encode ms "
+              "| web tier + client ms | **wall - render ms** | GET /health ms |\n|---|---|---|---|---|---|---|---|---|")
+        for name, rs_ in rows.items():
+            med = lambda f: statistics.median(f(x) for x in rs_)  # noqa: E731
+            print(f"| {name} | {len(rs_)} | {med(lambda x: x[0]):.1f} | {med(lambda x: x[1]):.1f} | {med(lambda x: x[2]):.1f} "
+                  f"| {med(lambda x: x[3] - x[1] - x[2]):.2f} | {med(lambda x: x[0] - x[3]):.2f} "
+                  f"| **{med(lambda x: x[0] - x[1]):.2f}** | {statistics.median(health[name]):.2f} |")
 
 
 def _memory_rows(rs, label: str) -> None:
