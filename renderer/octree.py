@@ -61,7 +61,9 @@ class Octree:
     covers (see :func:`_leaf_nodes`), so the warp looks it up instead of climbing the pyramid;
     ``leaf_dist`` int8 [nbz, nby, nbx]: with ``distances``, an empty leaf's Chebyshev distance
     to the nearest leaf that is not empty (:func:`_empty_distance`), else 0: the warp's leap
-    out of the cube of empty leaves around it.
+    out of the cube of empty leaves around it;
+    ``leaf_box`` int64 [6]: the leaf indices (x0, x1, y0, y1, z0, z1) of the box around every
+    leaf that is not empty (x1 < x0 when all are empty): composite rays start and end there.
     """
 
     flag: np.ndarray
@@ -78,6 +80,7 @@ class Octree:
     pyr_max: np.ndarray = None  # type: ignore[assignment]
     leaf_node: np.ndarray = None  # type: ignore[assignment]
     leaf_dist: np.ndarray = None  # type: ignore[assignment]
+    leaf_box: np.ndarray = None  # type: ignore[assignment]
     ranges: bool = True
     distances: bool = False
 
@@ -107,6 +110,7 @@ class Octree:
         self.leaf_node = _leaf_nodes(bits)
         if self.leaf_dist is None:
             self.leaf_dist = _empty_distance(empty) if self.distances else np.zeros(empty.shape, np.int8)
+        self.leaf_box = _busy_box(~empty)
 
     @property
     def leaf_shift(self) -> int:
@@ -303,6 +307,17 @@ def without_shortcut(tree: Octree) -> Octree:
         plain = replace(tree, flag=flag, pyr_off=None)  # pyramid rebuilt: more leaves are plain
         tree.__dict__["_plain"] = plain
     return plain
+
+
+def _busy_box(busy: np.ndarray) -> np.ndarray:
+    """int64 [6]: (x0, x1, y0, y1, z0, z1), the inclusive leaf-index bounds of the True
+    leaves of ``busy`` [nbz, nby, nbx]; (0, -1) * 3 when there are none."""
+    box = np.array([0, -1, 0, -1, 0, -1], dtype=np.int64)
+    for i, axes in enumerate(((0, 1), (0, 2), (1, 2))):  # x, y, z
+        idx = np.flatnonzero(busy.any(axis=axes))
+        if idx.size:
+            box[2 * i], box[2 * i + 1] = idx[0], idx[-1]
+    return box
 
 
 def disabled() -> Octree:

@@ -128,7 +128,8 @@ def warp_composite(
             geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
             int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase), grey,
             codes, mags, ntab, mtab, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
-            use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.leaf_dist, t.pyr_min, t.pyr_max,
+            use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.leaf_dist,
+            t.leaf_box, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts,
         )
         threads.run(backend, raycast.warp_composite, raycast_ref.warp_composite, args)

@@ -52,6 +52,7 @@ from numba import njit
 from . import follow_sources, helper, threaded
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
+from .walk import box_range, leaf_bounds, _clip, _cube_exit, _exit_t, _inverse, _leaf
 
 MODE_OVER_PRE = 0
 MODE_OVER_POST = 1
@@ -86,91 +87,12 @@ def _unshear(pu, pv, a, b, flip):
     return pu, pv
 
 
-@helper
-def _leaf(p, n, shift, nb):
-    """Leaf block (edge ``1 << shift``) of a (clamped) data coordinate along one axis."""
-    if p <= 0.0:
-        return 0
-    if p > n - 1:
-        p = n - 1.0
-    b = int(p) >> shift
-    return b if b < nb else nb - 1
-
-
-@helper
-def _exit_t(p0, idp, b, bsize, nb):
-    """Ray parameter where p0 + t dp leaves the node b (of edge bsize) along one axis;
-    ``idp`` = 1 / dp, or 0 where the ray runs parallel to the axis' faces.
-
-    The first node extends to -inf and the last to +inf, as clamping maps those points in.
-    """
-    if idp > 0.0:
-        if b >= nb - 1:
-            return np.inf
-        return ((b + 1) * bsize - p0) * idp
-    if idp < 0.0:
-        if b <= 0:
-            return np.inf
-        return (b * bsize - p0) * idp
-    return np.inf
-
-
-@helper
-def _cube_exit(p0, idp, b, d, bsize, nb):
-    """Ray parameter where p0 + t dp leaves the leaves b - d + 1 .. b + d - 1 (edge
-    ``bsize``) along one axis; as in :func:`_exit_t`, the first and last leaves extend to
-    -inf and +inf."""
-    if idp > 0.0:
-        if b + d >= nb:
-            return np.inf
-        return ((b + d) * bsize - p0) * idp
-    if idp < 0.0:
-        if b + 1 - d <= 0:
-            return np.inf
-        return ((b + 1 - d) * bsize - p0) * idp
-    return np.inf
-
-
-@helper
-def _inverse(d):
-    return 1.0 / d if abs(d) > 1e-12 else 0.0
-
-
-@helper
-def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
-    """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
-    lies in the box [blo, bhi] (slab method); empty when zs > ze."""
-    if blo0 > bhi0 or blo1 > bhi1 or blo2 > bhi2:
-        return 1, 0
-    for i in range(3):
-        q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
-        d = virt_affine[i, 2]
-        blo = blo0 if i == 0 else (blo1 if i == 1 else blo2)
-        bhi = bhi0 if i == 0 else (bhi1 if i == 1 else bhi2)
-        if abs(d) < 1e-12:
-            if q0 < blo or q0 > bhi:
-                tmin = 1.0
-                tmax = 0.0
-        else:
-            t1 = (blo - q0) / d
-            t2 = (bhi - q0) / d
-            if t1 > t2:
-                t1, t2 = t2, t1
-            if t1 > tmin:
-                tmin = t1
-            if t2 < tmax:
-                tmax = t2
-    if not (tmin <= tmax):
-        return 1, 0
-    return int(math.ceil(tmin)), int(math.floor(tmax))
-
-
 @threaded
 def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,
     shading, light, ka, kd, ks, shininess, ert,
-    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, pyr_min, pyr_max,
+    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box, pyr_min, pyr_max,
     row0, col0, out, zfirst, counts, part, nparts,
 ):
     """Render rows ``part, part + nparts, ...`` of a window of the screen: ``out[r, c]`` is
@@ -235,6 +157,9 @@ def warp_composite(
         leaf that is not empty, so the (2d - 1)^3 leaves around it are all empty (127: at
         least that far; 0 where not computed).  With d > 1 the ray leaps out of that cube
         too, wherever that takes it farther than the node.
+    leaf_box : int64 [6]
+        Composite modes: the leaf indices (x0, x1, y0, y1, z0, z1) of the box around every
+        leaf that is not empty.  A ray starts and ends at that box (all outside it is empty).
     pyr_min, pyr_max : float64 [sum of level sizes]
         Scalar range per node, for the MIP / MinIP leaps.
     row0, col0 : int
@@ -268,6 +193,7 @@ def warp_composite(
     nlev = pyr_dims.shape[0]
     idpx, idpy, idpz = _inverse(inv_affine[0, 2]), _inverse(inv_affine[1, 2]), _inverse(inv_affine[2, 2])
     zmax = ns_z - 1.0
+    box_clip = use_tree and composite and not leaf_bounds(leaf_box, bsize, nbx, nby, nbz)[6]
     # Rows are dealt out round-robin, so that every part gets rows from the whole window
     # (the middle rows cost the most).
     for r in range(part, rows, nparts):
@@ -283,6 +209,9 @@ def warp_composite(
             # ... and where it owns every voxel (box shrunk by the margin): no test there
             zi0, zi1 = _clip(virt_affine, sx, sy, lo[0] + margin, lo[1] + margin, lo[2] + margin,
                              hi[0] - 1 - margin, hi[1] - 1 - margin, hi[2] - 1 - margin, 0.0, zmax)
+            if box_clip:  # ... and where it is inside the box of the leaves that are not empty
+                z_start, z_end = box_range(inv_affine, data_off, sx - o_s[0], sy - o_s[1], leaf_box, bsize, nbx, nby,
+                                           nbz, o_s[2], z_start, z_end)
             acc0 = 0.0
             acc1 = 0.0
             acc2 = 0.0

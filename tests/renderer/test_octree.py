@@ -260,3 +260,38 @@ def test_distance_leaps_change_nothing_and_leap_farther(leaf, monkeypatch):
         assert on.visited < nodes.visited
     else:
         assert on.visited == nodes.visited  # small volumes' trees have no distances
+
+
+def test_busy_box_is_the_brute_force_bounding_box():
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        busy = rng.random(tuple(rng.integers(1, 9, 3))) < rng.choice([0.0, 0.02, 0.2, 1.0])
+        got = octree._busy_box(busy)
+        z, y, x = np.nonzero(busy)
+        want = [0, -1, 0, -1, 0, -1] if busy.sum() == 0 else [x.min(), x.max(), y.min(), y.max(), z.min(), z.max()]
+        assert got.tolist() == want, busy.shape
+
+
+@pytest.mark.parametrize("where", ["corner", "centre", "none"])
+def test_rays_clipped_to_the_busy_box_change_nothing(leaf, monkeypatch, where):
+    """An object in one corner of a large empty volume (or in its centre, or nothing at
+    all): clipping the rays to the box of non-empty leaves skips only empty space (the image
+    is the one without the octree, and the one with the box as large as the grid) and
+    visits fewer screen voxels."""
+    big = np.zeros((48, 44, 40), np.float32)
+    if where == "corner":
+        big[2:18, 26:42, 22:38] = sphere(16)[0]
+    elif where == "centre":
+        big[16:32, 14:30, 12:28] = sphere(16)[0]
+    for view in ((30, -20, 75), (0, 0, 0), (90, 0, 0), (12, 171, -33)):
+        p = RenderParams(*view, tf=ramp(0.05, 1.0, 0.5, 0.0, 1.0), octree="on", ert=0.95)  # 0 is empty
+        on = render(Volume(big), p)
+        off = render(Volume(big), p.with_(octree="off"))
+        with monkeypatch.context() as m:
+            m.setattr(octree, "_busy_box", lambda busy: np.array([0, busy.shape[2] - 1, 0, busy.shape[1] - 1,
+                                                                   0, busy.shape[0] - 1], np.int64))
+            whole = render(Volume(big), p)
+        assert np.abs(on.image - off.image).max() <= TOL, view
+        assert np.array_equal(on.image, whole.image), view
+        assert on.samples == whole.samples, view
+        assert on.visited < whole.visited, view  # every box here is smaller than the grid

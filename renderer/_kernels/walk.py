@@ -1,0 +1,155 @@
+"""The warp kernel's walk along one ray: where it meets a box, which octree leaf holds a
+point, where it leaves a leaf, a node or a cube of empty leaves (numba helpers of
+``raycast``; its numpy twin ``raycast_ref`` samples every owned voxel and needs none).
+
+Coordinates: a ray's point in data index space is ``p0 + t * dp`` per axis (t = screen z
+minus the screen origin's z); a leaf ``b`` of edge ``bsize`` holds [b * bsize, (b + 1) * bsize)
+along an axis, the first and last leaves extended to -inf and +inf as clamping maps the
+points outside the data in (:func:`_leaf`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import helper
+
+
+@helper
+def _leaf(p, n, shift, nb):
+    """Leaf block (edge ``1 << shift``) of a (clamped) data coordinate along one axis."""
+    if p <= 0.0:
+        return 0
+    if p > n - 1:
+        p = n - 1.0
+    b = int(p) >> shift
+    return b if b < nb else nb - 1
+
+
+@helper
+def _exit_t(p0, idp, b, bsize, nb):
+    """Ray parameter where p0 + t dp leaves the node b (of edge bsize) along one axis;
+    ``idp`` = 1 / dp, or 0 where the ray runs parallel to the axis' faces.
+
+    The first node extends to -inf and the last to +inf, as clamping maps those points in.
+    """
+    if idp > 0.0:
+        if b >= nb - 1:
+            return np.inf
+        return ((b + 1) * bsize - p0) * idp
+    if idp < 0.0:
+        if b <= 0:
+            return np.inf
+        return (b * bsize - p0) * idp
+    return np.inf
+
+
+@helper
+def _cube_exit(p0, idp, b, d, bsize, nb):
+    """Ray parameter where p0 + t dp leaves the leaves b - d + 1 .. b + d - 1 (edge
+    ``bsize``) along one axis; as in :func:`_exit_t`, the first and last leaves extend to
+    -inf and +inf."""
+    if idp > 0.0:
+        if b + d >= nb:
+            return np.inf
+        return ((b + d) * bsize - p0) * idp
+    if idp < 0.0:
+        if b + 1 - d <= 0:
+            return np.inf
+        return ((b + 1 - d) * bsize - p0) * idp
+    return np.inf
+
+
+@helper
+def _inverse(d):
+    return 1.0 / d if abs(d) > 1e-12 else 0.0
+
+
+@helper
+def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
+    """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
+    lies in the box [blo, bhi] (slab method); empty when zs > ze."""
+    if blo0 > bhi0 or blo1 > bhi1 or blo2 > bhi2:
+        return 1, 0
+    for i in range(3):
+        q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
+        d = virt_affine[i, 2]
+        blo = blo0 if i == 0 else (blo1 if i == 1 else blo2)
+        bhi = bhi0 if i == 0 else (bhi1 if i == 1 else bhi2)
+        if abs(d) < 1e-12:
+            if q0 < blo or q0 > bhi:
+                tmin = 1.0
+                tmax = 0.0
+        else:
+            t1 = (blo - q0) / d
+            t2 = (bhi - q0) / d
+            if t1 > t2:
+                t1, t2 = t2, t1
+            if t1 > tmin:
+                tmin = t1
+            if t2 < tmax:
+                tmax = t2
+    if not (tmin <= tmax):
+        return 1, 0
+    return int(math.ceil(tmin)), int(math.floor(tmax))
+
+
+@helper
+def _slab(q0, d, lo, hi, tmin, tmax):
+    """[tmin, tmax] cut to where q0 + t d lies in [lo, hi] (either bound may be infinite)."""
+    if d == 0.0:
+        if q0 < lo or q0 > hi:
+            return 1.0, 0.0
+        return tmin, tmax
+    t1 = (lo - q0) / d
+    t2 = (hi - q0) / d
+    if t1 > t2:
+        t1, t2 = t2, t1
+    return max(tmin, t1), min(tmax, t2)
+
+
+@helper
+def leaf_bounds(leaf_box, bsize, nbx, nby, nbz):
+    """The data-space box of the leaves ``leaf_box`` = (x0, x1, y0, y1, z0, z1) (inclusive
+    leaf indices; x1 < x0: no leaf): (xlo, xhi, ylo, yhi, zlo, zhi, whole, none), a bound
+    infinite where the box reaches the grid's side; ``whole``: every bound is infinite."""
+    x0, x1, y0, y1, z0, z1 = leaf_box[0], leaf_box[1], leaf_box[2], leaf_box[3], leaf_box[4], leaf_box[5]
+    xlo = -np.inf if x0 <= 0 else np.float64(x0 * bsize)
+    xhi = np.inf if x1 >= nbx - 1 else np.float64((x1 + 1) * bsize)
+    ylo = -np.inf if y0 <= 0 else np.float64(y0 * bsize)
+    yhi = np.inf if y1 >= nby - 1 else np.float64((y1 + 1) * bsize)
+    zlo = -np.inf if z0 <= 0 else np.float64(z0 * bsize)
+    zhi = np.inf if z1 >= nbz - 1 else np.float64((z1 + 1) * bsize)
+    whole = (xlo == -np.inf and xhi == np.inf and ylo == -np.inf and yhi == np.inf
+             and zlo == -np.inf and zhi == np.inf)
+    return xlo, xhi, ylo, yhi, zlo, zhi, whole, x1 < x0
+
+
+@helper
+def box_range(inv_affine, data_off, rx, ry, leaf_box, bsize, nbx, nby, nbz, z0, z_start, z_end):
+    """[z_start, z_end] cut to the screen z where the data point of the ray at (rx, ry)
+    (screen x, y about the screen origin) lies in the box of the leaves ``leaf_box``
+    (:func:`leaf_bounds`), one step wider at each end (so no point in the box is cut off by
+    rounding); empty when z_start > z_end.  ``z0`` is the screen origin's z; the point at
+    screen z is ``inv_affine @ (rx, ry, z - z0, 1) - data_off``.  The bounds are worked out
+    here, per ray, so that the kernel's loops hold no registers for them."""
+    xlo, xhi, ylo, yhi, zlo, zhi, _whole, none = leaf_bounds(leaf_box, bsize, nbx, nby, nbz)
+    if none:
+        return z_start, z_start - 1
+    tlo, thi = -np.inf, np.inf
+    for i in range(3):
+        q0 = inv_affine[i, 0] * rx + inv_affine[i, 1] * ry + (inv_affine[i, 3] - data_off[i])
+        lo = xlo if i == 0 else (ylo if i == 1 else zlo)
+        hi = xhi if i == 0 else (yhi if i == 1 else zhi)
+        tlo, thi = _slab(q0, inv_affine[i, 2], lo, hi, tlo, thi)
+    a = tlo + z0
+    b = thi + z0
+    if not (a <= b) or a > z_end + 1 or b < z_start - 1:
+        return z_start, z_start - 1
+    if a > z_start:
+        z_start = max(z_start, int(math.floor(a)) - 1)
+    if b < z_end:
+        z_end = min(z_end, int(math.ceil(b)) + 1)
+    return z_start, z_end
