@@ -116,10 +116,13 @@ def warp_composite(
         ntab, mtab = np.zeros((0, 3), np.float64), np.zeros(256, np.float32)
     if lut is None:
         lut = np.zeros((2, 4), dtype=np.float32)
-    # The kernel reads its tables as float64 (no conversion per corner; the float32 values
-    # are exact in float64, so the results are the same): small, converted per frame, or
-    # cached as float64 (vtab, ntab).
-    lut, stab, mtab = (np.ascontiguousarray(a, dtype=np.float64) for a in (lut, stab, mtab))
+    # The kernel reads its small tables as float64 (no conversion per corner; the float32
+    # values are exact in float64, so the results are the same): converted per frame, or
+    # cached as float64 (vtab, ntab).  The shading table stays float32: it is read at
+    # random by normal code, and at 512 KB instead of 1 MB it leaves more of the cache to
+    # the volume (its values are float32 either way).
+    lut, mtab = (np.ascontiguousarray(a, dtype=np.float64) for a in (lut, mtab))
+    stab = np.ascontiguousarray(stab, dtype=np.float32)
     light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
     ka, kd, ks, sh = (0.0, 0.0, 0.0, 1.0) if lighting is None else (lighting.ka, lighting.kd, lighting.ks, lighting.shininess)
     if rows and cols:

@@ -130,7 +130,7 @@ def warp_composite(
     ntab, mtab : float64 [N, 3], float64 [256]
         Gradient direction per code (the negated unit normal) and length per length code;
         N = 0 unless post-classified shading uses them.
-    stab : float64 [N, 2]
+    stab : float32 [N, 2]
         This frame's shading table per direction code (pre-classified shading per corner);
         N = 0 unless used.
     shading : bool
