@@ -52,7 +52,7 @@ from numba import njit
 from . import follow_sources, helper, threaded
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
-from .walk import box_range, leaf_bounds, _clip, _cube_exit, _exit_t, _inverse, _leaf
+from .walk import box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of
 
 MODE_OVER_PRE = 0
 MODE_OVER_POST = 1
@@ -191,7 +191,7 @@ def warp_composite(
     nbz, nby, nbx = leaf_flag.shape[0], leaf_flag.shape[1], leaf_flag.shape[2]
     bsize = 1 << leaf_shift
     nlev = pyr_dims.shape[0]
-    idpx, idpy, idpz = _inverse(inv_affine[0, 2]), _inverse(inv_affine[1, 2]), _inverse(inv_affine[2, 2])
+    idpx, idpy, idpz = inverse(inv_affine[0, 2]), inverse(inv_affine[1, 2]), inverse(inv_affine[2, 2])
     zmax = ns_z - 1.0
     box_clip = use_tree and composite and not leaf_bounds(leaf_box, bsize, nbx, nby, nbz)[6]
     # Rows are dealt out round-robin, so that every part gets rows from the whole window
@@ -204,10 +204,10 @@ def warp_composite(
         for c in range(cols):
             sx = col0 + c
             # the ray's screen z-range where it can own voxels (box grown by the margin) ...
-            z_start, z_end = _clip(virt_affine, sx, sy, lo[0] - margin, lo[1] - margin, lo[2] - margin,
+            z_start, z_end = clip(virt_affine, sx, sy, lo[0] - margin, lo[1] - margin, lo[2] - margin,
                                    hi[0] - 1 + margin, hi[1] - 1 + margin, hi[2] - 1 + margin, 0.0, zmax)
             # ... and where it owns every voxel (box shrunk by the margin): no test there
-            zi0, zi1 = _clip(virt_affine, sx, sy, lo[0] + margin, lo[1] + margin, lo[2] + margin,
+            zi0, zi1 = clip(virt_affine, sx, sy, lo[0] + margin, lo[1] + margin, lo[2] + margin,
                              hi[0] - 1 - margin, hi[1] - 1 - margin, hi[2] - 1 - margin, 0.0, zmax)
             if box_clip:  # ... and where it is inside the box of the leaves that are not empty
                 z_start, z_end = box_range(inv_affine, data_off, sx - o_s[0], sy - o_s[1], leaf_box, bsize, nbx, nby,
@@ -240,9 +240,9 @@ def warp_composite(
                 bzl = 0
                 if use_tree:
                     rz_ = sz - o_s[2]
-                    bxl = _leaf(px0 + dpx * rz_, nxd, leaf_shift, nbx)
-                    byl = _leaf(py0 + dpy * rz_, nyd, leaf_shift, nby)
-                    bzl = _leaf(pz0 + dpz * rz_, nzd, leaf_shift, nbz)
+                    bxl = leaf_of(px0 + dpx * rz_, nxd, leaf_shift, nbx)
+                    byl = leaf_of(py0 + dpy * rz_, nyd, leaf_shift, nby)
+                    bzl = leaf_of(pz0 + dpz * rz_, nzd, leaf_shift, nbz)
                     if composite:
                         # looked up per leaf: leap over its largest all-empty node, or run on
                         # to the exit of the largest node whose leaves are all sampled
@@ -264,16 +264,16 @@ def warp_composite(
                             lev = l1
                         node = lev if lev >= 0 else 0
                     edge = bsize << node
-                    t = _exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
-                    t = min(t, _exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
-                    t = min(t, _exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0]))
+                    t = exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
+                    t = min(t, exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
+                    t = min(t, exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0]))
                     if composite and lev >= 0:
                         # an empty leaf: the cube of empty leaves around it may reach farther
                         d = np.int64(leaf_dist[bzl, byl, bxl])
                         if d > 1:
-                            tc = _cube_exit(px0, idpx, bxl, d, bsize, nbx)
-                            tc = min(tc, _cube_exit(py0, idpy, byl, d, bsize, nby))
-                            tc = min(tc, _cube_exit(pz0, idpz, bzl, d, bsize, nbz))
+                            tc = cube_exit(px0, idpx, bxl, d, bsize, nbx)
+                            tc = min(tc, cube_exit(py0, idpy, byl, d, bsize, nby))
+                            tc = min(tc, cube_exit(pz0, idpz, bzl, d, bsize, nbz))
                             if tc > t:
                                 t = tc
                     t += o_s[2]

@@ -5,7 +5,7 @@ point, where it leaves a leaf, a node or a cube of empty leaves (numba helpers o
 Coordinates: a ray's point in data index space is ``p0 + t * dp`` per axis (t = screen z
 minus the screen origin's z); a leaf ``b`` of edge ``bsize`` holds [b * bsize, (b + 1) * bsize)
 along an axis, the first and last leaves extended to -inf and +inf as clamping maps the
-points outside the data in (:func:`_leaf`).
+points outside the data in (:func:`leaf_of`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from . import helper
 
 
 @helper
-def _leaf(p, n, shift, nb):
+def leaf_of(p, n, shift, nb):
     """Leaf block (edge ``1 << shift``) of a (clamped) data coordinate along one axis."""
     if p <= 0.0:
         return 0
@@ -29,7 +29,7 @@ def _leaf(p, n, shift, nb):
 
 
 @helper
-def _exit_t(p0, idp, b, bsize, nb):
+def exit_t(p0, idp, b, bsize, nb):
     """Ray parameter where p0 + t dp leaves the node b (of edge bsize) along one axis;
     ``idp`` = 1 / dp, or 0 where the ray runs parallel to the axis' faces.
 
@@ -47,9 +47,9 @@ def _exit_t(p0, idp, b, bsize, nb):
 
 
 @helper
-def _cube_exit(p0, idp, b, d, bsize, nb):
+def cube_exit(p0, idp, b, d, bsize, nb):
     """Ray parameter where p0 + t dp leaves the leaves b - d + 1 .. b + d - 1 (edge
-    ``bsize``) along one axis; as in :func:`_exit_t`, the first and last leaves extend to
+    ``bsize``) along one axis; as in :func:`exit_t`, the first and last leaves extend to
     -inf and +inf."""
     if idp > 0.0:
         if b + d >= nb:
@@ -63,12 +63,12 @@ def _cube_exit(p0, idp, b, d, bsize, nb):
 
 
 @helper
-def _inverse(d):
+def inverse(d):
     return 1.0 / d if abs(d) > 1e-12 else 0.0
 
 
 @helper
-def _clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
+def clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
     """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
     lies in the box [blo, bhi] (slab method); empty when zs > ze."""
     if blo0 > bhi0 or blo1 > bhi1 or blo2 > bhi2:
