@@ -15,12 +15,15 @@ for certain; only the first and last few voxels of each ray run the two un-shear
 
 Empty space, per ray.  With ``use_tree`` the ray is cut into runs of one octree leaf (edge
 ``1 << leaf_shift`` data voxels; a leaf's statistics cover every voxel that a sample inside
-it reads).  The leaf of a run's first sample is found exactly as for a single sample; if the
-leaf can be skipped (empty, or for MIP / MinIP a maximum (minimum) that cannot change the
-ray's running value) the ray climbs to the largest such node of the pyramid and leaps to
-where it leaves it (composite modes: or, if that is farther, where it leaves the cube of
-empty leaves around the leaf, from a per-leaf Chebyshev distance); otherwise it samples to the exit of the leaf, or (composite modes) of
-the largest node all of whose leaves are plain sampled leaves.  A run ends 1e-7 of a step
+it reads).  Composite rays first start and end at the box around the leaves that are not
+empty (``leaf_box``).  The leaf of a run's first sample is found exactly as for a single
+sample; if the leaf can be skipped (empty, or for MIP / MinIP a maximum (minimum) that
+cannot change the ray's running value) the ray climbs to the largest such node of the
+pyramid and leaps to where it leaves it (composite modes: or, if that is farther, where it
+leaves the cube of empty leaves around the leaf, from a per-leaf Chebyshev distance);
+otherwise it samples to the exit of the leaf, or (composite modes) of the largest node all
+of whose leaves are plain sampled leaves.  The walk's helpers are in
+:mod:`renderer._kernels.walk`.  A run ends 1e-7 of a step
 before the exit, so a sample on a face is re-tested on its own.  Homogeneous leaves yield
 their constant.
 

@@ -68,38 +68,11 @@ def inverse(d):
 
 
 @helper
-def clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
-    """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
-    lies in the box [blo, bhi] (slab method); empty when zs > ze."""
-    if blo0 > bhi0 or blo1 > bhi1 or blo2 > bhi2:
-        return 1, 0
-    for i in range(3):
-        q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
-        d = virt_affine[i, 2]
-        blo = blo0 if i == 0 else (blo1 if i == 1 else blo2)
-        bhi = bhi0 if i == 0 else (bhi1 if i == 1 else bhi2)
-        if abs(d) < 1e-12:
-            if q0 < blo or q0 > bhi:
-                tmin = 1.0
-                tmax = 0.0
-        else:
-            t1 = (blo - q0) / d
-            t2 = (bhi - q0) / d
-            if t1 > t2:
-                t1, t2 = t2, t1
-            if t1 > tmin:
-                tmin = t1
-            if t2 < tmax:
-                tmax = t2
-    if not (tmin <= tmax):
-        return 1, 0
-    return int(math.ceil(tmin)), int(math.floor(tmax))
-
-
-@helper
-def _slab(q0, d, lo, hi, tmin, tmax):
-    """[tmin, tmax] cut to where q0 + t d lies in [lo, hi] (either bound may be infinite)."""
-    if d == 0.0:
+def _slab(q0, d, lo, hi, tmin, tmax, flat):
+    """[tmin, tmax] cut to where q0 + t d lies in [lo, hi] (either bound may be infinite);
+    a ray with d = 0 or ``|d| < flat`` counts as parallel to the slab (inside it throughout,
+    or never)."""
+    if d == 0.0 or abs(d) < flat:
         if q0 < lo or q0 > hi:
             return 1.0, 0.0
         return tmin, tmax
@@ -108,6 +81,22 @@ def _slab(q0, d, lo, hi, tmin, tmax):
     if t1 > t2:
         t1, t2 = t2, t1
     return max(tmin, t1), min(tmax, t2)
+
+
+@helper
+def clip(virt_affine, sx, sy, blo0, blo1, blo2, bhi0, bhi1, bhi2, tmin, tmax):
+    """Screen-z interval [zs, ze] (integers) where the exact virtual point of ray (sx, sy)
+    lies in the box [blo, bhi] (slab method); empty when zs > ze."""
+    if blo0 > bhi0 or blo1 > bhi1 or blo2 > bhi2:
+        return 1, 0
+    for i in range(3):
+        q0 = virt_affine[i, 0] * sx + virt_affine[i, 1] * sy + virt_affine[i, 3]
+        blo = blo0 if i == 0 else (blo1 if i == 1 else blo2)
+        bhi = bhi0 if i == 0 else (bhi1 if i == 1 else bhi2)
+        tmin, tmax = _slab(q0, virt_affine[i, 2], blo, bhi, tmin, tmax, 1e-12)
+    if not (tmin <= tmax):
+        return 1, 0
+    return int(math.ceil(tmin)), int(math.floor(tmax))
 
 
 @helper
@@ -143,7 +132,7 @@ def box_range(inv_affine, data_off, rx, ry, leaf_box, bsize, nbx, nby, nbz, z0, 
         q0 = inv_affine[i, 0] * rx + inv_affine[i, 1] * ry + (inv_affine[i, 3] - data_off[i])
         lo = xlo if i == 0 else (ylo if i == 1 else zlo)
         hi = xhi if i == 0 else (yhi if i == 1 else zhi)
-        tlo, thi = _slab(q0, inv_affine[i, 2], lo, hi, tlo, thi)
+        tlo, thi = _slab(q0, inv_affine[i, 2], lo, hi, tlo, thi, 0.0)
     a = tlo + z0
     b = thi + z0
     if not (a <= b) or a > z_end + 1 or b < z_start - 1:
