@@ -134,7 +134,7 @@ def _route_label(scope) -> str:
 def note_render(request: Request, volume: str, params: dict, header: dict | None = None) -> None:
     """What the access-log line of a render says beyond the HTTP fields; the stage metrics."""
     a = getattr(request.state, "access", None)
-    if a is None or a.get("volume") != volume:  # the second call (with the reply) reuses the hash
+    if a is None:  # the second call of a request (with the reply) reuses the first one's hash
         a = {"volume": volume, "params_hash": params_hash(params)}
     if header is not None:
         a.update(queue_ms=header.get("queue_ms"), render_ms=header.get("render_ms"), worker=header.get("worker_pids"))
