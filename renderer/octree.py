@@ -58,7 +58,8 @@ class Octree:
     ``leaf_min``/``leaf_max`` float64 [nbz, nby, nbx]: the scalar range (MIP / MinIP leaps);
     ``leaf_alpha_max``: the largest opacity a sample in the leaf can have;
     ``leaf_node`` int8 [nbz, nby, nbx]: the node a composite ray's run starting in the leaf
-    covers (see :func:`_leaf_nodes`), so the warp looks it up instead of climbing the pyramid;
+    covers (see :func:`renderer._kernels.octree.leaf_levels`), so the warp looks it up
+    instead of climbing the pyramid;
     ``leaf_dist`` int8 [nbz, nby, nbx]: with ``distances``, an empty leaf's Chebyshev distance
     to the nearest leaf that is not empty (:func:`_empty_distance`), else 0: the warp's leap
     out of the cube of empty leaves around it;
@@ -83,6 +84,7 @@ class Octree:
     leaf_box: np.ndarray = None  # type: ignore[assignment]
     ranges: bool = True
     distances: bool = False
+    backend: str = "numba"
 
     def __post_init__(self) -> None:
         """The node pyramid over the leaves (level l: nodes of 2**l leaves per axis), flat;
@@ -90,24 +92,27 @@ class Octree:
         never read them, so a composite tree skips their cost on every TF change)."""
         if self.pyr_off is not None:
             return
-        # bit 0: every leaf of the node is empty; bit 1: every leaf is sampled (LEAF_SAMPLE)
-        empty = self.flag == LEAF_EMPTY
-        bits = [empty | ((self.flag == LEAF_SAMPLE) << 1).astype(np.uint8)]
-        lo, hi = [self.leaf_min], [self.leaf_max]
-        while bits[-1].size > 1:
-            bits.append(_halve(bits[-1], 3, np.bitwise_and))
-            if self.ranges:
-                lo.append(_halve(lo[-1], np.inf, np.minimum))
-                hi.append(_halve(hi[-1], -np.inf, np.maximum))
-        self.pyr_dims = np.array([b.shape for b in bits], dtype=np.int64)
-        sizes = [b.size for b in bits]
+        dims = [self.flag.shape]
+        while int(np.prod(dims[-1])) > 1:
+            dims.append(tuple(-(-n // 2) for n in dims[-1]))
+        self.pyr_dims = np.array(dims, dtype=np.int64)
+        sizes = np.prod(self.pyr_dims, axis=1)
         self.pyr_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.leaf_node = np.empty(self.flag.shape, np.int8)
+        kern = octree_kernel if self.backend == "numba" else octree_ref
+        total = int(sizes.sum())
+        kern.leaf_levels(self.flag, self.pyr_dims, self.pyr_off, np.empty(total, np.uint8), np.empty(total, np.int16),
+                         self.leaf_node)
         if self.ranges:
+            lo, hi = [self.leaf_min], [self.leaf_max]
+            for _ in range(1, len(dims)):
+                lo.append(octree_ref.halve(lo[-1], np.inf, np.minimum))
+                hi.append(octree_ref.halve(hi[-1], -np.inf, np.maximum))
             self.pyr_min = np.concatenate([a.ravel() for a in lo]).astype(np.float64)
             self.pyr_max = np.concatenate([a.ravel() for a in hi]).astype(np.float64)
         else:
             self.pyr_min = self.pyr_max = np.zeros(1)
-        self.leaf_node = _leaf_nodes(bits)
+        empty = self.flag == LEAF_EMPTY
         if self.leaf_dist is None:
             self.leaf_dist = _empty_distance(empty) if self.distances else np.zeros(empty.shape, np.int8)
         self.leaf_box = _busy_box(~empty)
@@ -135,28 +140,6 @@ class Octree:
         return int((vox * self.busy).sum())
 
 
-def _leaf_nodes(bits: list[np.ndarray]) -> np.ndarray:
-    """int8 [nbz, nby, nbx] per leaf, from the pyramid's per-level flags ``bits[l]`` (level
-    l: nodes of 2**l leaves per axis; bit 0 all leaves empty, bit 1 all sampled): ``-1 - l``
-    for an empty leaf whose largest all-empty node is at level l (a composite ray leaps over
-    that node), else the level of the largest node around it all of whose leaves are sampled
-    (0 for a leaf that is not, i.e. a homogeneous one): a composite ray samples to that
-    node's exit.  Both properties are nested (a node has one only if its children do), so
-    counting the levels that have it is enough.  The counts are summed top down, both in
-    one int16 (empty in the low byte, sampled in the high one): each level's count is its
-    parent's, spread to its 2x2x2 children, plus its own.
-    """
-    acc = np.zeros((1, 1, 1), np.int16)
-    for b in reversed(bits):
-        for axis, n in enumerate(b.shape):
-            acc = np.take(acc, np.arange(n) >> 1, axis=axis)
-        b16 = b.astype(np.int16)
-        acc = acc + ((b16 & 1) | ((b16 & 2) << 7))
-    n_empty = acc & 0xFF
-    n_busy = acc >> 8
-    return np.where(n_empty > 0, -n_empty, np.maximum(n_busy - 1, 0)).astype(np.int8)
-
-
 def _empty_distance(empty: np.ndarray) -> np.ndarray:
     """int8 per leaf: for an empty leaf the Chebyshev distance d (in leaves) to the nearest
     leaf that is not empty, so the (2d - 1)^3 leaves around it are all empty; 127 where
@@ -182,17 +165,6 @@ def _empty_distance(empty: np.ndarray) -> np.ndarray:
     return dist
 
 
-def _halve(a: np.ndarray, pad, op) -> np.ndarray:
-    """One pyramid level up: the binary ``op`` (np.logical_and, np.minimum, np.maximum) over
-    2x2x2 blocks, one axis at a time (outside the grid counts as ``pad``)."""
-    pz, py, px = (-(-n // 2) * 2 for n in a.shape)
-    r = np.full((pz, py, px), pad, dtype=a.dtype)
-    r[: a.shape[0], : a.shape[1], : a.shape[2]] = a
-    r = op(r[0::2], r[1::2])
-    r = op(r[:, 0::2], r[:, 1::2])
-    return op(r[:, :, 0::2], r[:, :, 1::2])
-
-
 def _range_max_table(values: np.ndarray) -> np.ndarray:
     """Sparse table for O(1) range maxima over a 1-D array: float64 [levels, len(values)],
     row l the maxima of the runs values[i : i + 2**l] (the row's tail past the last full run
@@ -208,14 +180,21 @@ def _range_max_table(values: np.ndarray) -> np.ndarray:
     return table
 
 
+@functools.lru_cache(maxsize=8)
+def _log2(n: int) -> np.ndarray:
+    """int64 [n + 1]: floor(log2(k)) at k >= 1 (0 at k = 0), read-only (cached per n)."""
+    log2 = np.zeros(n + 1, np.int64)
+    log2[1:] = np.floor(np.log2(np.arange(1, n + 1)))
+    log2.flags.writeable = False
+    return log2
+
+
 def _range_max(table: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
     """max(values[i0..i1]) elementwise (inclusive), i0 <= i1: the larger of the two runs of
     2**j values that start at i0 and end at i1 (j from a table of floor(log2) per length,
     and both runs read from the flat table in one gather each)."""
     n = table.shape[1]
-    log2 = np.zeros(n + 1, np.int64)
-    log2[1:] = np.floor(np.log2(np.arange(1, n + 1)))
-    j = log2[i1 - i0 + 1]
+    j = _log2(n)[i1 - i0 + 1]
     flat = table.ravel()
     return np.maximum(flat[j * n + i0], flat[j * n + i1 - np.left_shift(1, j) + 1])
 
@@ -257,11 +236,12 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
         homog = (mins == maxs).all(axis=-1)
         hconst = mins.astype(np.float32)
     elif pre:
-        i0 = mins[..., 0].astype(np.int64) - vbase
-        i1 = maxs[..., 0].astype(np.int64) - vbase
-        amax = _range_max(_range_max_table(vtab[:, 3]), i0.ravel(), i1.ravel()).reshape(i0.shape)
-        homog = i0 == i1
-        hconst = np.take(vtab.astype(np.float32), i0, axis=0)
+        nb = mins.shape[:3]
+        flag, amax, hconst = np.empty(nb, np.uint8), np.empty(nb), np.empty(nb + (4,), np.float32)
+        (octree_kernel if backend == "numba" else octree_ref).table_leaves(
+            mins, maxs, vtab, int(vbase), _range_max_table(vtab[:, 3]), _log2(vtab.shape[0]), threshold / 255.0, flag,
+            amax, hconst)
+        return _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend)
     else:
         k = lut.shape[0]
         i0 = np.clip(np.floor((mins[..., 0] - lut_lo) * lut_scale), 0, k - 1).astype(np.int64)
@@ -272,10 +252,14 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
         hconst[..., :ch] = mins
     empty = amax <= threshold / 255.0
     flag = np.where(empty, LEAF_EMPTY, np.where(homog, LEAF_HOMOGENEOUS, LEAF_SAMPLE)).astype(np.uint8)
-    # the distance leaps paid on the large volumes' leaves (edge 8) and not on the small ones'
-    # (docs/performance.md, seventh round)
+    return _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend)
+
+
+def _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend) -> Octree:
+    """A composite tree: no scalar ranges per node; the distance leaps paid on the large
+    volumes' leaves (edge 8) and not on the small ones' (docs/performance.md, seventh round)."""
     return Octree(flag, hconst, mins[..., 0].copy(), maxs[..., 0].copy(), amax, leaf, float(threshold), ranges=False,
-                  distances=leaf == LEAF)
+                  distances=leaf == LEAF, backend=backend)
 
 
 def _check_leaves(mins: np.ndarray, shape_zyx, leaf: int) -> None:

@@ -1,4 +1,5 @@
-"""Numba kernel of the octree build: per-leaf min and max of every channel.
+"""Numba kernels of the octree build: per-leaf min and max of every channel (once per
+volume region), and per TF change the leaves' flags and the levels of the nodes around them.
 
 Leaf (bz, by, bx) of edge B covers data voxels [bB, (b+1)B] *inclusive* per axis (clipped
 to the array): that is every voxel a trilinear or nearest sample whose point lies in
@@ -7,9 +8,14 @@ to the array): that is every voxel a trilinear or nearest sample whose point lie
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from . import follow_sources, span, threaded
+from .raycast import LEAF_EMPTY, LEAF_HOMOGENEOUS, LEAF_SAMPLE
+
+# the per-TF-change kernels: one call on one thread (well under a millisecond), no allocation
+_build = numba.njit(nogil=True, cache=True, _nrt=False, error_model="numpy")
 
 
 @threaded
@@ -39,4 +45,86 @@ def leaf_minmax(data, bsize, mins, maxs, part=0, nparts=1):
                     maxs[bz, by, bx, c] = hi
 
 
-follow_sources(leaf_minmax)
+@_build
+def table_leaves(mins, maxs, vtab, vbase, rmax, log2, limit, flag, amax, hconst):
+    """Leaves of integer scalars classified per corner through ``vtab`` float64 [V, 4] (row i:
+    value ``vbase + i``), from their scalar range ``mins``, ``maxs`` float64 [nbz, nby, nbx, 1]:
+    ``amax`` float64 [nbz, nby, nbx] the largest table alpha over the integer values in the
+    range (the larger of two runs of 2**j values of ``rmax``, the sparse table of range maxima
+    of ``vtab[:, 3]``, float64 [levels, V]; j = ``log2[length]``, int64 [V + 1], floor(log2)),
+    ``flag`` uint8 LEAF_EMPTY where that is <= ``limit``, else LEAF_HOMOGENEOUS for a single
+    value, else LEAF_SAMPLE; ``hconst`` float32 [.., 4] the table row of the range's lowest
+    value."""
+    nbz, nby, nbx = flag.shape
+    for z in range(nbz):
+        for y in range(nby):
+            for x in range(nbx):
+                i0 = np.int64(mins[z, y, x, 0]) - vbase
+                i1 = np.int64(maxs[z, y, x, 0]) - vbase
+                j = log2[i1 - i0 + 1]
+                a = max(rmax[j, i0], rmax[j, i1 - (np.int64(1) << j) + 1])
+                amax[z, y, x] = a
+                f = LEAF_HOMOGENEOUS if i0 == i1 else LEAF_SAMPLE
+                flag[z, y, x] = LEAF_EMPTY if a <= limit else f
+                for c in range(4):
+                    hconst[z, y, x, c] = np.float32(vtab[i0, c])
+
+
+@_build
+def leaf_levels(flag, dims, off, bits, count, node):
+    """The levels of the node pyramid around each leaf.
+
+    ``flag`` uint8 [nbz, nby, nbx] the leaves; ``dims`` int64 [L, 3] (z, y, x) and ``off``
+    int64 [L] the pyramid's levels (level l: nodes of 2**l leaves per axis, dims[l] =
+    ceil(dims[l-1] / 2)) in the flat ``bits`` uint8 and ``count`` int16 [sum of level
+    sizes], which it fills.  ``bits``: bit 0 every leaf of the node is empty, bit 1 every
+    leaf is sampled (LEAF_SAMPLE); nodes' parts outside the grid count as both.  ``node``
+    int8 [nbz, nby, nbx] gets, per leaf, ``-1 - l`` for an empty leaf whose largest
+    all-empty node is at level l, else the level of the largest node around it whose leaves
+    are all sampled (0 for a homogeneous leaf).  Both properties are nested (a node has one
+    only if its children do), so counting the levels that have it is enough: ``count`` sums
+    them top down, both in one int16 (empty in the low byte, sampled in the high one), each
+    node's its parent's plus its own, without a branch per level.
+    """
+    nbz, nby, nbx = flag.shape
+    for z in range(nbz):
+        for y in range(nby):
+            for x in range(nbx):
+                f = flag[z, y, x]
+                bits[(z * nby + y) * nbx + x] = (1 if f == LEAF_EMPTY else 0) | (2 if f == LEAF_SAMPLE else 0)
+    nlev = dims.shape[0]
+    for lv in range(1, nlev):
+        pz, py, px = dims[lv - 1, 0], dims[lv - 1, 1], dims[lv - 1, 2]
+        dz, dy, dx = dims[lv, 0], dims[lv, 1], dims[lv, 2]
+        for z in range(dz):
+            for y in range(dy):
+                for x in range(dx):
+                    acc = 3
+                    for cz in range(2 * z, min(2 * z + 2, pz)):
+                        for cy in range(2 * y, min(2 * y + 2, py)):
+                            for cx in range(2 * x, min(2 * x + 2, px)):
+                                acc &= bits[off[lv - 1] + (cz * py + cy) * px + cx]
+                    bits[off[lv] + (z * dy + y) * dx + x] = acc
+    for lv in range(nlev - 1, -1, -1):
+        dz, dy, dx = dims[lv, 0], dims[lv, 1], dims[lv, 2]
+        up = lv + 1 < nlev
+        qy, qx = (dims[lv + 1, 1], dims[lv + 1, 2]) if up else (1, 1)
+        for z in range(dz):
+            for y in range(dy):
+                for x in range(dx):
+                    k = off[lv] + (z * dy + y) * dx + x
+                    b = np.int64(bits[k])
+                    c = (b & 1) | ((b & 2) << 7)
+                    if up:
+                        c += count[off[lv + 1] + ((z >> 1) * qy + (y >> 1)) * qx + (x >> 1)]
+                    count[k] = c
+    for z in range(nbz):
+        for y in range(nby):
+            for x in range(nbx):
+                c = np.int64(count[(z * nby + y) * nbx + x])
+                n_empty = c & 0xFF
+                n_busy = c >> 8
+                node[z, y, x] = -n_empty if n_empty > 0 else max(n_busy - 1, 0)
+
+
+follow_sources(leaf_minmax, table_leaves, leaf_levels)

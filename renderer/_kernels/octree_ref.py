@@ -1,8 +1,11 @@
-"""Plain-numpy twin of :func:`renderer._kernels.octree.leaf_minmax` (separable block min/max)."""
+"""Plain-numpy twins of :mod:`renderer._kernels.octree`: ``leaf_minmax`` (separable block
+min/max), ``table_leaves`` and ``leaf_levels`` (the same arrays, whole-array operations)."""
 
 from __future__ import annotations
 
 import numpy as np
+
+from .raycast import LEAF_EMPTY, LEAF_HOMOGENEOUS, LEAF_SAMPLE
 
 
 def _block_reduce(a, axis, bsize, nb, fn):
@@ -28,3 +31,44 @@ def leaf_minmax(data, bsize, mins, maxs):
         hi = _block_reduce(hi, axis, bsize, nb[axis], np.max)
     mins[...] = lo
     maxs[...] = hi
+
+
+def table_leaves(mins, maxs, vtab, vbase, rmax, log2, limit, flag, amax, hconst):
+    i0 = mins[..., 0].astype(np.int64) - vbase
+    i1 = maxs[..., 0].astype(np.int64) - vbase
+    n = rmax.shape[1]
+    j = log2[i1 - i0 + 1]
+    flat = rmax.ravel()
+    amax[...] = np.maximum(flat[j * n + i0], flat[j * n + i1 - np.left_shift(1, j) + 1])
+    flag[...] = np.where(amax <= limit, LEAF_EMPTY, np.where(i0 == i1, LEAF_HOMOGENEOUS, LEAF_SAMPLE))
+    hconst[...] = np.take(vtab.astype(np.float32), i0, axis=0)
+
+
+def halve(a: np.ndarray, pad, op) -> np.ndarray:
+    """One pyramid level up: the binary ``op`` (np.bitwise_and, np.minimum, np.maximum) over
+    2x2x2 blocks, one axis at a time (outside the grid counts as ``pad``)."""
+    pz, py, px = (-(-n // 2) * 2 for n in a.shape)
+    r = np.full((pz, py, px), pad, dtype=a.dtype)
+    r[: a.shape[0], : a.shape[1], : a.shape[2]] = a
+    r = op(r[0::2], r[1::2])
+    r = op(r[:, 0::2], r[:, 1::2])
+    return op(r[:, :, 0::2], r[:, :, 1::2])
+
+
+def leaf_levels(flag, dims, off, bits, count, node):
+    """The counts per level are spread to the whole leaf grid, top down, one level at a time
+    (``count`` holds the leaves' counts only)."""
+    levels = [((flag == LEAF_EMPTY) | ((flag == LEAF_SAMPLE) << 1)).astype(np.uint8)]
+    for _ in range(1, len(dims)):
+        levels.append(halve(levels[-1], 3, np.bitwise_and))
+    bits[...] = np.concatenate([b.ravel() for b in levels])
+    acc = np.zeros((1, 1, 1), np.int16)
+    for b in reversed(levels):
+        for axis, n in enumerate(b.shape):
+            acc = np.take(acc, np.arange(n) >> 1, axis=axis)
+        b16 = b.astype(np.int16)
+        acc = acc + ((b16 & 1) | ((b16 & 2) << 7))
+    count[: flag.size] = acc.ravel()
+    n_empty = acc & 0xFF
+    n_busy = acc >> 8
+    node[...] = np.where(n_empty > 0, -n_empty, np.maximum(n_busy - 1, 0))

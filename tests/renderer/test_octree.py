@@ -206,8 +206,37 @@ def test_leaf_node_levels_match_their_definition(rng, shape, p_empty):
     flag[: shape[0] // 2, : shape[1] // 2] = octree.LEAF_EMPTY  # a block of empty space to leap over
     z = np.zeros(shape)
     for ranges in (True, False):
-        t = octree.Octree(flag, np.zeros(shape + (4,), np.float32), z, z, z, 4, 0.0, ranges=ranges)
-        assert np.array_equal(t.leaf_node, _brute_leaf_node(flag))
+        for backend in ("numba", "numpy"):
+            t = octree.Octree(flag, np.zeros(shape + (4,), np.float32), z, z, z, 4, 0.0, ranges=ranges, backend=backend)
+            assert np.array_equal(t.leaf_node, _brute_leaf_node(flag)), backend
+
+
+@pytest.mark.nojit
+@pytest.mark.parametrize("dtype", [np.uint8, np.int16])
+def test_table_leaves_follow_their_definition(rng, dtype):
+    """The flags of integer scalars classified through a value table, both backends, against
+    the definition per leaf: the largest table alpha over the leaf's [min, max] values."""
+    lo = 0 if dtype == np.uint8 else -300
+    data = rng.integers(lo, lo + 200, (13, 18, 11)).astype(dtype)
+    data[:6, :6, :6] = lo + 7  # homogeneous leaves
+    data4 = data[..., None]
+    vbase = int(data.min())
+    vtab = rng.random((int(data.max()) - vbase + 1, 4))
+    vtab[rng.random(len(vtab)) < 0.6, 3] = 0.0  # many transparent values
+    vtab[lo + 7 - vbase, 3] = 0.9  # the homogeneous leaves are not empty
+    mins, maxs = octree.leaf_stats(data4, leaf=4)
+    for threshold in (0.0, 60.0):
+        a, b = (octree.build(data4, threshold, True, vtab=vtab, vbase=vbase, stats=(mins, maxs), backend=be)
+                for be in ("numba", "numpy"))
+        i0, i1 = mins[..., 0].astype(int) - vbase, maxs[..., 0].astype(int) - vbase
+        want = np.array([vtab[p:q + 1, 3].max() for p, q in zip(i0.ravel(), i1.ravel())]).reshape(i0.shape)
+        flag = np.where(want <= threshold / 255.0, octree.LEAF_EMPTY,
+                        np.where(i0 == i1, octree.LEAF_HOMOGENEOUS, octree.LEAF_SAMPLE))
+        for t in (a, b):
+            assert np.array_equal(t.leaf_alpha_max, want) and np.array_equal(t.flag, flag)
+            assert np.array_equal(t.hconst, vtab[i0].astype(np.float32))
+            assert np.array_equal(t.leaf_node, _brute_leaf_node(flag))
+        assert (a.flag == octree.LEAF_HOMOGENEOUS).any() and (a.flag == octree.LEAF_SAMPLE).any()
 
 
 def test_composite_trees_skip_the_ranges_that_only_mip_reads(head):
