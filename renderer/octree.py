@@ -127,6 +127,20 @@ class Octree:
         return self.flag != LEAF_EMPTY
 
     @functools.cached_property
+    def shell(self) -> np.ndarray:
+        """int64 [K, 3]: (x, y, z) leaf indices of the busy leaves on the surface of the busy
+        region (a face on the grid's side or next to an empty leaf).  A ray enters and leaves
+        the busy leaves through these, so the warp's screen tiles need only them
+        (:mod:`renderer._kernels.tiles`); once per tree."""
+        busy = self.flag != LEAF_EMPTY
+        inner = np.zeros_like(busy)
+        inner[1:-1, 1:-1, 1:-1] = busy[1:-1, 1:-1, 1:-1]
+        for axis in range(3):
+            for step in (1, -1):
+                inner[1:-1, 1:-1, 1:-1] &= np.roll(busy, step, axis=axis)[1:-1, 1:-1, 1:-1]
+        return np.ascontiguousarray(np.argwhere(busy & ~inner)[:, ::-1], dtype=np.int64)
+
+    @functools.cached_property
     def empty_fraction(self) -> float:
         """The fraction of leaves that are empty (once per tree: the flags do not change)."""
         return float((self.flag == LEAF_EMPTY).mean()) if self.flag.size else 0.0

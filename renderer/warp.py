@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._kernels import raycast, raycast_ref, readonly
+from ._kernels import raycast, raycast_ref, readonly, tiles, tiles_ref
 from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
 from . import normals as normals_stage
 from .octree import disabled
@@ -24,6 +24,11 @@ from . import threads
 from .view import Geometry
 
 FILTERS = {"zoh": FILTER_ZOH, "trilinear": FILTER_TRILINEAR}
+#: Composite rays are clipped per tile of 4 x 4 rays to where they can meet a busy leaf
+#: (renderer._kernels.tiles; 4 skipped more of the head's leading empty space than 8 or 16
+#: at about the same cost per frame: docs/performance.md, ninth round).
+TILE_SHIFT = 2
+_NO_TILES = np.zeros((0, 0), np.int32)
 
 
 @dataclass
@@ -125,6 +130,9 @@ def warp_composite(
     stab = np.ascontiguousarray(stab, dtype=np.float32)
     light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
     ka, kd, ks, sh = (0.0, 0.0, 0.0, 1.0) if lighting is None else (lighting.ka, lighting.kd, lighting.ks, lighting.shininess)
+    tile_lo = tile_hi = _NO_TILES
+    if use_tree and rows and cols and mode in (raycast.MODE_OVER_PRE, raycast.MODE_OVER_POST):
+        tile_lo, tile_hi = tile_ranges(geom, lo, hi, data_off, t, (r0, c0, rows, cols), backend)
     if rows and cols:
         args = (
             readonly(data4), np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
@@ -132,8 +140,35 @@ def warp_composite(
             int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase), grey,
             codes, mags, ntab, mtab, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
             use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.leaf_dist,
-            t.leaf_box, t.pyr_min, t.pyr_max,
+            t.leaf_box, TILE_SHIFT, tile_lo, tile_hi, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts,
         )
         threads.run(backend, raycast.warp_composite, raycast_ref.warp_composite, args)
     return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))
+
+
+def tile_ranges(geom: Geometry, lo, hi, data_off, tree, window, backend: str = "numba"):
+    """(tile_lo, tile_hi) int32 [tiles_y, tiles_x]: per tile of ``1 << TILE_SHIFT`` rays of
+    ``window`` = (row0, col0, rows, cols), the screen z range where its rays can meet a leaf
+    of ``tree`` (over data starting at data index ``data_off``) that is not empty, for the
+    warp of the owned virtual box [lo, hi) (:mod:`renderer._kernels.tiles`)."""
+    r0, c0, rows, cols = window
+    a = geom.inv_affine[:, :3]
+    t = geom.inv_affine[:, 3] - np.asarray(data_off, dtype=np.float64)
+    ainv = np.linalg.inv(a)
+    fwd = np.concatenate([ainv, (geom.o_s - ainv @ t)[:, None]], axis=1)  # data index -> screen
+    # the data points the warp samples: its rays are clipped to the owned box grown by the
+    # margin, in virtual coordinates q = virt_affine (s, 1)
+    qlo, qhi = np.asarray(lo, np.float64) - geom.margin, np.asarray(hi, np.float64) - 1.0 + geom.margin
+    q = np.array([[x, y, z] for x in (qlo[0], qhi[0]) for y in (qlo[1], qhi[1]) for z in (qlo[2], qhi[2])])
+    s = (q - geom.virt_affine[:, 3]) @ geom.R.T  # virt_affine[:, :3] is R's inverse, R.T
+    p = (s - geom.o_s) @ a.T + t
+    span = np.abs(p).max() + 1.0
+    pmin, pmax = p.min(axis=0) - 1e-9 * span, p.max(axis=0) + 1e-9 * span
+    n = (-(-int(rows) >> TILE_SHIFT), -(-int(cols) >> TILE_SHIFT))
+    tile_lo = np.full(n, tiles.NONE_LO, np.int32)
+    tile_hi = np.full(n, tiles.NONE_HI, np.int32)
+    (tiles if backend == "numba" else tiles_ref).z_ranges(
+        tree.shell, np.array(tree.flag.shape[::-1], np.int64), int(tree.leaf_shift), fwd, pmin, pmax, int(r0), int(c0),
+        TILE_SHIFT, tile_lo, tile_hi)
+    return tile_lo, tile_hi

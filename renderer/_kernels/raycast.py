@@ -16,7 +16,8 @@ for certain; only the first and last few voxels of each ray run the two un-shear
 Empty space, per ray.  With ``use_tree`` the ray is cut into runs of one octree leaf (edge
 ``1 << leaf_shift`` data voxels; a leaf's statistics cover every voxel that a sample inside
 it reads).  Composite rays first start and end at the box around the leaves that are not
-empty (``leaf_box``).  The leaf of a run's first sample is found exactly as for a single
+empty (``leaf_box``), and inside the z range of their tile of rays that can meet such a leaf
+(``tile_lo``, ``tile_hi``).  The leaf of a run's first sample is found exactly as for a single
 sample; if the leaf can be skipped (empty, or for MIP / MinIP a maximum (minimum) that
 cannot change the ray's running value) the ray climbs to the largest such node of the
 pyramid and leaps to where it leaves it (composite modes: or, if that is farther, where it
@@ -95,8 +96,8 @@ def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,
     shading, light, ka, kd, ks, shininess, ert,
-    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box, pyr_min, pyr_max,
-    row0, col0, out, zfirst, counts, part, nparts,
+    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box,
+    tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts, part, nparts,
 ):
     """Render rows ``part, part + nparts, ...`` of a window of the screen: ``out[r, c]`` is
     screen (x = col0 + c, y = row0 + r); see the module docstring.  The kernel runs without
@@ -163,6 +164,10 @@ def warp_composite(
     leaf_box : int64 [6]
         Composite modes: the leaf indices (x0, x1, y0, y1, z0, z1) of the box around every
         leaf that is not empty.  A ray starts and ends at that box (all outside it is empty).
+    tile_shift, tile_lo, tile_hi : int, int32 [tiles_y, tiles_x] (twice)
+        Composite modes (no tiles: shape (0, 0)): the screen z range where the rays of each
+        tile of ``1 << tile_shift`` rows and columns of the window can meet a leaf that is
+        not empty (:mod:`renderer._kernels.tiles`); a ray starts and ends inside it too.
     pyr_min, pyr_max : float64 [sum of level sizes]
         Scalar range per node, for the MIP / MinIP leaps.
     row0, col0 : int
@@ -197,6 +202,7 @@ def warp_composite(
     idpx, idpy, idpz = inverse(inv_affine[0, 2]), inverse(inv_affine[1, 2]), inverse(inv_affine[2, 2])
     zmax = ns_z - 1.0
     box_clip = use_tree and composite and not leaf_bounds(leaf_box, bsize, nbx, nby, nbz)[6]
+    tile_clip = use_tree and composite and tile_lo.shape[0] > 0
     # Rows are dealt out round-robin, so that every part gets rows from the whole window
     # (the middle rows cost the most).
     for r in range(part, rows, nparts):
@@ -215,6 +221,13 @@ def warp_composite(
             if box_clip:  # ... and where it is inside the box of the leaves that are not empty
                 z_start, z_end = box_range(inv_affine, data_off, sx - o_s[0], sy - o_s[1], leaf_box, bsize, nbx, nby,
                                            nbz, o_s[2], z_start, z_end)
+            if tile_clip:  # ... and where its tile's rays can meet a leaf that is not empty
+                zt = np.int64(tile_lo[r >> tile_shift, c >> tile_shift])
+                if zt > z_start:
+                    z_start = zt
+                zt = np.int64(tile_hi[r >> tile_shift, c >> tile_shift])
+                if zt < z_end:
+                    z_end = zt
             acc0 = 0.0
             acc1 = 0.0
             acc2 = 0.0

@@ -34,6 +34,15 @@ def leaf(request, monkeypatch):
     return request.param
 
 
+@pytest.fixture
+def no_tiles(monkeypatch):
+    """The warp without its per-tile z ranges (renderer._kernels.tiles), for the tests of
+    the leaps and clips it would otherwise make redundant in their scenes."""
+    from renderer import warp
+
+    monkeypatch.setattr(warp, "tile_ranges", lambda *a, **k: (warp._NO_TILES, warp._NO_TILES))
+
+
 def _fresh(vol):
     """A copy without the original's caches (the trees of the other leaf edge)."""
     return Volume(vol.data, spacing=vol.spacing, name=vol.name)
@@ -272,10 +281,11 @@ def test_empty_distance_is_the_chebyshev_distance_to_a_non_empty_leaf(rng, shape
             assert got[idx] == np.abs(full - np.array(idx)).max(axis=1).min()
 
 
-def test_distance_leaps_change_nothing_and_leap_farther(leaf, monkeypatch):
+def test_distance_leaps_change_nothing_and_leap_farther(leaf, monkeypatch, no_tiles):
     """A sphere in a large empty box: the leaps out of the cube of empty leaves skip only
     empty space (the image is the one without the octree, and the one with the node leaps
-    alone) and, on the large volumes' leaves, visit fewer screen voxels than those."""
+    alone) and, on the large volumes' leaves, visit fewer screen voxels than those (without
+    the screen tiles, which cut the rays to the sphere's surroundings first)."""
     big = np.zeros((40, 44, 48), np.float32)
     big[12:28, 14:30, 16:32] = sphere(16)[0]
     p = RenderParams(30, -20, 75, tf="grey", octree="on")
@@ -302,11 +312,11 @@ def test_busy_box_is_the_brute_force_bounding_box():
 
 
 @pytest.mark.parametrize("where", ["corner", "centre", "none"])
-def test_rays_clipped_to_the_busy_box_change_nothing(leaf, monkeypatch, where):
+def test_rays_clipped_to_the_busy_box_change_nothing(leaf, monkeypatch, where, no_tiles):
     """An object in one corner of a large empty volume (or in its centre, or nothing at
     all): clipping the rays to the box of non-empty leaves skips only empty space (the image
     is the one without the octree, and the one with the box as large as the grid) and
-    visits fewer screen voxels."""
+    visits fewer screen voxels (without the screen tiles, which clip tighter)."""
     big = np.zeros((48, 44, 40), np.float32)
     if where == "corner":
         big[2:18, 26:42, 22:38] = sphere(16)[0]
