@@ -132,13 +132,9 @@ class Octree:
         region (a face on the grid's side or next to an empty leaf).  A ray enters and leaves
         the busy leaves through these, so the warp's screen tiles need only them
         (:mod:`renderer._kernels.tiles`); once per tree."""
-        busy = self.flag != LEAF_EMPTY
-        inner = np.zeros_like(busy)
-        inner[1:-1, 1:-1, 1:-1] = busy[1:-1, 1:-1, 1:-1]
-        for axis in range(3):
-            for step in (1, -1):
-                inner[1:-1, 1:-1, 1:-1] &= np.roll(busy, step, axis=axis)[1:-1, 1:-1, 1:-1]
-        return np.ascontiguousarray(np.argwhere(busy & ~inner)[:, ::-1], dtype=np.int64)
+        out = np.empty((self.flag.size, 3), np.int64)
+        k = (octree_kernel if self.backend == "numba" else octree_ref).shell(self.flag, out)
+        return out[:k]
 
     @functools.cached_property
     def empty_fraction(self) -> float:

@@ -127,4 +127,28 @@ def leaf_levels(flag, dims, off, bits, count, node):
                 node[z, y, x] = -n_empty if n_empty > 0 else max(n_busy - 1, 0)
 
 
-follow_sources(leaf_minmax, table_leaves, leaf_levels)
+@_build
+def shell(flag, out):
+    """The busy leaves on the surface of the busy region: every leaf of ``flag`` uint8
+    [nbz, nby, nbx] that is not LEAF_EMPTY and has a face on the grid's side or next to an
+    empty leaf, as (x, y, z) rows of ``out`` int64 [>= their number, 3] in z, y, x order;
+    returns their number."""
+    nbz, nby, nbx = flag.shape
+    k = 0
+    for z in range(nbz):
+        for y in range(nby):
+            for x in range(nbx):
+                if flag[z, y, x] == LEAF_EMPTY:
+                    continue
+                if (z == 0 or y == 0 or x == 0 or z == nbz - 1 or y == nby - 1 or x == nbx - 1
+                        or flag[z - 1, y, x] == LEAF_EMPTY or flag[z + 1, y, x] == LEAF_EMPTY
+                        or flag[z, y - 1, x] == LEAF_EMPTY or flag[z, y + 1, x] == LEAF_EMPTY
+                        or flag[z, y, x - 1] == LEAF_EMPTY or flag[z, y, x + 1] == LEAF_EMPTY):
+                    out[k, 0] = x
+                    out[k, 1] = y
+                    out[k, 2] = z
+                    k += 1
+    return k
+
+
+follow_sources(leaf_minmax, table_leaves, leaf_levels, shell)

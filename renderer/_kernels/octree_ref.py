@@ -72,3 +72,15 @@ def leaf_levels(flag, dims, off, bits, count, node):
     n_empty = acc & 0xFF
     n_busy = acc >> 8
     node[...] = np.where(n_empty > 0, -n_empty, np.maximum(n_busy - 1, 0))
+
+
+def shell(flag, out):
+    busy = flag != LEAF_EMPTY
+    inner = np.zeros_like(busy)
+    inner[1:-1, 1:-1, 1:-1] = busy[1:-1, 1:-1, 1:-1]
+    for axis in range(3):
+        for step in (1, -1):
+            inner[1:-1, 1:-1, 1:-1] &= np.roll(busy, step, axis=axis)[1:-1, 1:-1, 1:-1]
+    idx = np.argwhere(busy & ~inner)[:, ::-1]
+    out[: len(idx)] = idx
+    return len(idx)

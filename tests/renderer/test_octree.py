@@ -334,3 +334,22 @@ def test_rays_clipped_to_the_busy_box_change_nothing(leaf, monkeypatch, where, n
         assert np.array_equal(on.image, whole.image), view
         assert on.samples == whole.samples, view
         assert on.visited < whole.visited, view  # every box here is smaller than the grid
+
+
+@pytest.mark.nojit
+def test_shell_is_the_busy_leaves_with_an_empty_or_outside_face(rng):
+    for shape in [(1, 1, 1), (2, 5, 3), (6, 7, 9)]:
+        for p_empty in (0.0, 0.3, 0.9):
+            flag = np.where(rng.random(shape) < p_empty, octree.LEAF_EMPTY, octree.LEAF_SAMPLE).astype(np.uint8)
+            z = np.zeros(shape)
+            want = []
+            pad = np.pad(flag != octree.LEAF_EMPTY, 1)  # outside the grid counts as empty
+            for i, j, k in np.ndindex(*shape):
+                if pad[i + 1, j + 1, k + 1] and not all(pad[i + 1 + d[0], j + 1 + d[1], k + 1 + d[2]] for d in
+                                                        ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1),
+                                                         (0, 0, -1))):
+                    want.append([k, j, i])
+            for backend in ("numba", "numpy"):
+                t = octree.Octree(flag, np.zeros(shape + (4,), np.float32), z, z, z, 4, 0.0, ranges=False,
+                                  backend=backend)
+                assert t.shell.tolist() == want, (shape, p_empty, backend)
