@@ -75,10 +75,18 @@ def merge(subframes: list[Subframe], mode: int) -> Subframe:
     return level[0]
 
 
-def finish(sub: Subframe, shape: tuple[int, int], mode: int, vmin: float, vmax: float) -> np.ndarray:
-    """Accumulators -> float32 RGBA image [rows, cols, 4] (premultiplied; over black)."""
-    img = np.zeros(shape + (4,), dtype=np.float32)
+def finish(sub: Subframe, shape: tuple[int, int], mode: int, vmin: float, vmax: float,
+           consume: bool = False) -> np.ndarray:
+    """Accumulators -> float32 RGBA image [rows, cols, 4] (premultiplied; over black).
+
+    ``consume``: the caller is done with ``sub``, so a composite subframe that covers the
+    whole image in float32 is clipped in place and returned as the image (no second array
+    of the image's size per frame)."""
     sl = (slice(sub.row0, sub.row0 + sub.shape[0]), slice(sub.col0, sub.col0 + sub.shape[1]))
+    if (consume and mode in (MODE_OVER_PRE, MODE_OVER_POST) and sub.acc.dtype == np.float32
+            and (sub.row0, sub.col0) == (0, 0) and tuple(sub.shape) == tuple(shape)):
+        return np.clip(sub.acc, 0.0, 1.0, out=sub.acc)
+    img = np.zeros(shape + (4,), dtype=np.float32)
     if mode in (MODE_OVER_PRE, MODE_OVER_POST):
         # clipped as stored: 0 and 1 are exact in float32, so this is the float64 clip's result
         np.clip(sub.acc, 0.0, 1.0, out=img[sl])

@@ -103,7 +103,7 @@ def warp_composite(
     lo = np.zeros(3, np.int64) if lo is None else np.asarray(lo, dtype=np.int64)
     hi = geom.nv.astype(np.int64) if hi is None else np.asarray(hi, dtype=np.int64)
     r0, c0, rows, cols = screen_window(geom, lo, hi) if window is None else window
-    acc = np.zeros((rows, cols, 4), dtype=acc_dtype)
+    acc = np.empty((rows, cols, 4), dtype=acc_dtype)  # every ray of the window is written
     zf = np.empty((rows, cols), dtype=np.int32)
     counts = np.zeros((rows, 3), dtype=np.int64)
     use_tree = tree is not None
@@ -153,22 +153,13 @@ def tile_ranges(geom: Geometry, lo, hi, data_off, tree, window, backend: str = "
     of ``tree`` (over data starting at data index ``data_off``) that is not empty, for the
     warp of the owned virtual box [lo, hi) (:mod:`renderer._kernels.tiles`)."""
     r0, c0, rows, cols = window
-    a = geom.inv_affine[:, :3]
-    t = geom.inv_affine[:, 3] - np.asarray(data_off, dtype=np.float64)
-    ainv = np.linalg.inv(a)
-    fwd = np.concatenate([ainv, (geom.o_s - ainv @ t)[:, None]], axis=1)  # data index -> screen
-    # the data points the warp samples: its rays are clipped to the owned box grown by the
-    # margin, in virtual coordinates q = virt_affine (s, 1)
-    qlo, qhi = np.asarray(lo, np.float64) - geom.margin, np.asarray(hi, np.float64) - 1.0 + geom.margin
-    q = np.array([[x, y, z] for x in (qlo[0], qhi[0]) for y in (qlo[1], qhi[1]) for z in (qlo[2], qhi[2])])
-    s = (q - geom.virt_affine[:, 3]) @ geom.R.T  # virt_affine[:, :3] is R's inverse, R.T
-    p = (s - geom.o_s) @ a.T + t
-    span = np.abs(p).max() + 1.0
-    pmin, pmax = p.min(axis=0) - 1e-9 * span, p.max(axis=0) + 1e-9 * span
+    kern = tiles if backend == "numba" else tiles_ref
+    fwd, pmin, pmax = kern.frame(geom.inv_affine, geom.virt_affine, geom.o_s.astype(np.float64),
+                                 np.asarray(data_off, dtype=np.float64), np.asarray(lo, np.float64),
+                                 np.asarray(hi, np.float64), float(geom.margin))
     n = (-(-int(rows) >> TILE_SHIFT), -(-int(cols) >> TILE_SHIFT))
     tile_lo = np.full(n, tiles.NONE_LO, np.int32)
     tile_hi = np.full(n, tiles.NONE_HI, np.int32)
-    (tiles if backend == "numba" else tiles_ref).z_ranges(
-        tree.shell, np.array(tree.flag.shape[::-1], np.int64), int(tree.leaf_shift), fwd, pmin, pmax, int(r0), int(c0),
-        TILE_SHIFT, tile_lo, tile_hi)
+    kern.z_ranges(tree.shell, np.array(tree.flag.shape[::-1], np.int64), int(tree.leaf_shift), fwd, pmin, pmax,
+                  int(r0), int(c0), TILE_SHIFT, tile_lo, tile_hi)
     return tile_lo, tile_hi

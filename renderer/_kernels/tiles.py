@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 from . import follow_sources
 
@@ -31,15 +32,76 @@ NONE_HI = -(2**30)
 SLACK = 1e-6
 
 
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def inverse3(m):
+    """float64 [3, 3]: the inverse of the 3 x 3 matrix ``m`` (cofactors; m is a rotation
+    with a per-axis scale here, far from singular)."""
+    a = np.empty((3, 3))
+    a[0, 0] = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    a[0, 1] = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
+    a[0, 2] = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
+    a[1, 0] = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    a[1, 1] = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
+    a[1, 2] = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
+    a[2, 0] = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    a[2, 1] = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
+    a[2, 2] = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    det = m[0, 0] * a[0, 0] + m[0, 1] * a[1, 0] + m[0, 2] * a[2, 0]
+    for i in range(3):
+        for j in range(3):
+            a[i, j] /= det
+    return a
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def frame(inv_affine, virt_affine, o_s, data_off, lo, hi, margin):
+    """(fwd, pmin, pmax) of one warp: ``fwd`` float64 [3, 4] maps a data index (x, y, z) of
+    the data starting at ``data_off`` to the absolute screen point; ``pmin``, ``pmax``
+    float64 [3] bound the data points its rays sample: they are clipped to the owned virtual
+    box [lo, hi) grown by ``margin``, i.e. q = virt_affine (s, 1) in [lo - margin,
+    hi - 1 + margin] (a relative 1e-9 wider against rounding)."""
+    a = inverse3(inv_affine[:, :3])
+    fwd = np.empty((3, 4))
+    for i in range(3):
+        acc = o_s[i]
+        for j in range(3):
+            fwd[i, j] = a[i, j]
+            acc -= a[i, j] * (inv_affine[j, 3] - data_off[j])
+        fwd[i, 3] = acc
+    v = inverse3(virt_affine[:, :3])
+    pmin = np.full(3, np.inf)
+    pmax = np.full(3, -np.inf)
+    span = 1.0
+    for corner in range(8):
+        q0 = lo[0] - margin if corner & 1 == 0 else hi[0] - 1.0 + margin
+        q1 = lo[1] - margin if corner & 2 == 0 else hi[1] - 1.0 + margin
+        q2 = lo[2] - margin if corner & 4 == 0 else hi[2] - 1.0 + margin
+        q0 -= virt_affine[0, 3]
+        q1 -= virt_affine[1, 3]
+        q2 -= virt_affine[2, 3]
+        for i in range(3):
+            s = 0.0
+            for j in range(3):
+                s += inv_affine[i, j] * ((v[j, 0] * q0 + v[j, 1] * q1 + v[j, 2] * q2) - o_s[j])
+            p = s + inv_affine[i, 3] - data_off[i]
+            pmin[i] = min(pmin[i], p)
+            pmax[i] = max(pmax[i], p)
+            span = max(span, abs(p) + 1.0)
+    for i in range(3):
+        pmin[i] -= 1e-9 * span
+        pmax[i] += 1e-9 * span
+    return fwd, pmin, pmax
+
+
 @numba.njit(nogil=True, cache=True, _nrt=False, error_model="numpy")
 def z_ranges(shell, nb, leaf_shift, fwd, pmin, pmax, row0, col0, tile_shift, tile_lo, tile_hi):
     """Widen ``tile_lo`` / ``tile_hi`` int32 [tiles_y, tiles_x] (filled with NONE_LO / NONE_HI
     by the caller) to the screen z of every leaf of ``shell`` int64 [K, 3] (x, y, z leaf
     indices in a grid of ``nb`` int64 [3] (x, y, z) leaves), one step wider at each end.
 
-    ``fwd`` float64 [3, 4]: data index (x, y, z) -> absolute screen point (x, y, z); ``pmin``,
-    ``pmax`` float64 [3]: the box of data points the warp samples (the first / last leaf of
-    an axis extends to it); leaves have edge ``1 << leaf_shift`` data voxels; tile (ty, tx)
+    ``fwd``, ``pmin``, ``pmax``: see :func:`frame`; a leaf's box is its data voxels, but the
+    first / last leaf of an axis extends to ``pmin`` / ``pmax`` (clamping maps those points
+    into it); leaves have edge ``1 << leaf_shift`` data voxels; tile (ty, tx)
     holds the rays of window rows ``ty << tile_shift ...`` and columns ``tx << tile_shift
     ...``, the window starting at screen (row0, col0)."""
     nbx, nby, nbz = nb[0], nb[1], nb[2]
@@ -91,4 +153,4 @@ def z_ranges(shell, nb, leaf_shift, fwd, pmin, pmax, row0, col0, tile_shift, til
                     tile_hi[ty, tx] = zh
 
 
-follow_sources(z_ranges)
+follow_sources(inverse3, frame, z_ranges)

@@ -1,12 +1,26 @@
-"""Plain-numpy twin of :func:`renderer._kernels.tiles.z_ranges`: the same bounds in the
-same order of operations, computed for all busy leaves at once; then each leaf's tiles are
-widened in turn."""
+"""Plain-numpy twins of :mod:`renderer._kernels.tiles`: ``frame`` with numpy's inverses
+(equal to the kernel's cofactors to rounding), ``z_ranges`` with the same bounds in the same
+order of operations, computed for all leaves at once; then each leaf's tiles are widened in
+turn."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .tiles import SLACK
+
+
+def frame(inv_affine, virt_affine, o_s, data_off, lo, hi, margin):
+    a = inv_affine[:, :3]
+    t = inv_affine[:, 3] - np.asarray(data_off, dtype=np.float64)
+    ainv = np.linalg.inv(a)
+    fwd = np.concatenate([ainv, (o_s - ainv @ t)[:, None]], axis=1)
+    qlo, qhi = np.asarray(lo, np.float64) - margin, np.asarray(hi, np.float64) - 1.0 + margin
+    q = np.array([[x, y, z] for z in (qlo[2], qhi[2]) for y in (qlo[1], qhi[1]) for x in (qlo[0], qhi[0])])
+    s = (q - virt_affine[:, 3]) @ np.linalg.inv(virt_affine[:, :3]).T
+    p = (s - o_s) @ a.T + t
+    span = max(1.0, np.abs(p).max() + 1.0)
+    return fwd, p.min(axis=0) - 1e-9 * span, p.max(axis=0) + 1e-9 * span
 
 
 def z_ranges(shell, nb, leaf_shift, fwd, pmin, pmax, row0, col0, tile_shift, tile_lo, tile_hi):

@@ -127,3 +127,23 @@ def test_cache_is_bounded_by_bytes():
     assert len(c) == 10
     c.put("big", np.zeros(900, np.uint8))
     assert c.nbytes <= 1000 and c.get("big") is not None and c.get(0) is None
+
+
+def test_finish_in_place_is_the_finish_into_a_new_image():
+    """``finish(consume=True)`` clips a whole-image float32 composite subframe in place;
+    every other subframe (a window inside the image, MIP accumulators) gets a new image;
+    the pictures are the same either way."""
+    from renderer import composite
+    from renderer._kernels.raycast import MODE_MIP, MODE_OVER_PRE
+    from renderer.warp import Subframe
+
+    rng = np.random.default_rng(3)
+    for mode, (r0, c0, rows, cols) in [(MODE_OVER_PRE, (0, 0, 7, 9)), (MODE_OVER_PRE, (1, 2, 5, 6)),
+                                       (MODE_MIP, (0, 0, 7, 9))]:
+        acc = (rng.random((rows, cols, 4)) * 1.4 - 0.2).astype(np.float32)
+        make = lambda: Subframe(acc.copy(), np.zeros((rows, cols), np.int32), r0, c0, 0, 0)  # noqa: E731
+        want = composite.finish(make(), (7, 9), mode, 0.0, 1.0)
+        sub = make()
+        got = composite.finish(sub, (7, 9), mode, 0.0, 1.0, consume=True)
+        assert np.array_equal(got, want) and got.dtype == np.float32
+        assert (got is sub.acc) == (mode == MODE_OVER_PRE and (r0, c0, rows, cols) == (0, 0, 7, 9))

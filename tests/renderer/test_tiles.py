@@ -52,6 +52,25 @@ def _brute_force_misses(geom, lo, hi, start, shape_zyx, tree, tile_lo, tile_hi, 
     return int((inside & busy & out).sum())
 
 
+def _kernel_equals_twin(geom, lo, hi, tree, window):
+    """The kernels and their twins: the frame to rounding, the tiles of one frame exactly."""
+    from renderer._kernels import tiles, tiles_ref
+
+    args = (geom.inv_affine, geom.virt_affine, geom.o_s.astype(float), np.zeros(3), np.asarray(lo, float),
+            np.asarray(hi, float), float(geom.margin))
+    a, b = tiles.frame(*args), tiles_ref.frame(*args)
+    for x, y in zip(a, b):
+        assert np.allclose(x, y, rtol=0, atol=1e-9 * (1 + np.abs(y).max()))
+    out = []
+    for kern in (tiles, tiles_ref):
+        n = (-(-window[2] >> warp.TILE_SHIFT), -(-window[3] >> warp.TILE_SHIFT))
+        t = np.full(n, tiles.NONE_LO, np.int32), np.full(n, tiles.NONE_HI, np.int32)
+        kern.z_ranges(tree.shell, np.array(tree.flag.shape[::-1]), tree.leaf_shift, *a, window[0], window[1],
+                      warp.TILE_SHIFT, *t)
+        out.append(t)
+    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+
+
 @pytest.mark.parametrize("leaf", [4, 8])
 @pytest.mark.parametrize("p_busy", [0.0, 0.03, 0.3, 1.0])
 def test_every_busy_sample_lies_in_its_tiles_range(rng, leaf, p_busy):
@@ -63,8 +82,7 @@ def test_every_busy_sample_lies_in_its_tiles_range(rng, leaf, p_busy):
         lo, hi = np.zeros(3, np.int64), geom.nv.astype(np.int64)
         window = warp.screen_window(geom, lo, hi)
         tlo, thi = warp.tile_ranges(geom, lo, hi, (0, 0, 0), tree, window)
-        tlo2, thi2 = warp.tile_ranges(geom, lo, hi, (0, 0, 0), tree, window, backend="numpy")
-        assert np.array_equal(tlo, tlo2) and np.array_equal(thi, thi2), view
+        _kernel_equals_twin(geom, lo, hi, tree, window)
         assert _brute_force_misses(geom, lo, hi, (0, 0, 0), shape, tree, tlo, thi, window) == 0, view
         if p_busy == 0.0:  # one busy leaf: most tiles hold no range at all
             assert 0 < (thi >= tlo).mean() < 0.5, view
