@@ -32,64 +32,45 @@ NONE_HI = -(2**30)
 SLACK = 1e-6
 
 
-@numba.njit(nogil=True, cache=True, error_model="numpy")
-def inverse3(m):
-    """float64 [3, 3]: the inverse of the 3 x 3 matrix ``m`` (cofactors; m is a rotation
-    with a per-axis scale here, far from singular)."""
-    a = np.empty((3, 3))
-    a[0, 0] = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
-    a[0, 1] = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
-    a[0, 2] = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
-    a[1, 0] = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
-    a[1, 1] = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
-    a[1, 2] = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
-    a[2, 0] = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
-    a[2, 1] = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
-    a[2, 2] = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
-    det = m[0, 0] * a[0, 0] + m[0, 1] * a[1, 0] + m[0, 2] * a[2, 0]
-    for i in range(3):
-        for j in range(3):
-            a[i, j] /= det
-    return a
+def _inverse3(m):
+    """The inverse of the 3 x 3 matrix ``m`` (nested lists; cofactors: m is a rotation with a
+    per-axis scale here, far from singular)."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    co = [[e * i - f * h, c * h - b * i, b * f - c * e],
+          [f * g - d * i, a * i - c * g, c * d - a * f],
+          [d * h - e * g, b * g - a * h, a * e - b * d]]
+    det = a * co[0][0] + b * co[1][0] + c * co[2][0]
+    return [[x / det for x in row] for row in co]
 
 
-@numba.njit(nogil=True, cache=True, error_model="numpy")
 def frame(inv_affine, virt_affine, o_s, data_off, lo, hi, margin):
     """(fwd, pmin, pmax) of one warp: ``fwd`` float64 [3, 4] maps a data index (x, y, z) of
     the data starting at ``data_off`` to the absolute screen point; ``pmin``, ``pmax``
     float64 [3] bound the data points its rays sample: they are clipped to the owned virtual
     box [lo, hi) grown by ``margin``, i.e. q = virt_affine (s, 1) in [lo - margin,
-    hi - 1 + margin] (a relative 1e-9 wider against rounding)."""
-    a = inverse3(inv_affine[:, :3])
-    fwd = np.empty((3, 4))
+    hi - 1 + margin], and the data point p = M q + k is affine in q, so its bounds per axis
+    are sums of the smaller (larger) of M_ij q_j over the box's two ends (a relative 1e-9
+    wider against rounding).  Plain Python on floats: a few dozen operations, cheaper than
+    numpy's small-array calls, and nothing to compile."""
+    ia, va = inv_affine.tolist(), virt_affine.tolist()
+    o, off = [float(x) for x in o_s], [float(x) for x in data_off]
+    t = [ia[i][3] - off[i] for i in range(3)]
+    a = _inverse3([row[:3] for row in ia])
+    fwd = np.array([a[i] + [o[i] - (a[i][0] * t[0] + a[i][1] * t[1] + a[i][2] * t[2])] for i in range(3)])
+    v = _inverse3([row[:3] for row in va])  # screen s = v (q - va[:, 3])
+    # p = A (v (q - w) - o) + t = M q + k, M = A v, k = t - A (v w + o)
+    w = [va[j][3] for j in range(3)]
+    vw_o = [v[j][0] * w[0] + v[j][1] * w[1] + v[j][2] * w[2] + o[j] for j in range(3)]
+    ends = [(float(lo[j]) - margin, float(hi[j]) - 1.0 + margin) for j in range(3)]
+    bounds = []
     for i in range(3):
-        acc = o_s[i]
-        for j in range(3):
-            fwd[i, j] = a[i, j]
-            acc -= a[i, j] * (inv_affine[j, 3] - data_off[j])
-        fwd[i, 3] = acc
-    v = inverse3(virt_affine[:, :3])
-    pmin = np.full(3, np.inf)
-    pmax = np.full(3, -np.inf)
-    span = 1.0
-    for corner in range(8):
-        q0 = lo[0] - margin if corner & 1 == 0 else hi[0] - 1.0 + margin
-        q1 = lo[1] - margin if corner & 2 == 0 else hi[1] - 1.0 + margin
-        q2 = lo[2] - margin if corner & 4 == 0 else hi[2] - 1.0 + margin
-        q0 -= virt_affine[0, 3]
-        q1 -= virt_affine[1, 3]
-        q2 -= virt_affine[2, 3]
-        for i in range(3):
-            s = 0.0
-            for j in range(3):
-                s += inv_affine[i, j] * ((v[j, 0] * q0 + v[j, 1] * q1 + v[j, 2] * q2) - o_s[j])
-            p = s + inv_affine[i, 3] - data_off[i]
-            pmin[i] = min(pmin[i], p)
-            pmax[i] = max(pmax[i], p)
-            span = max(span, abs(p) + 1.0)
-    for i in range(3):
-        pmin[i] -= 1e-9 * span
-        pmax[i] += 1e-9 * span
+        m = [ia[i][0] * v[0][j] + ia[i][1] * v[1][j] + ia[i][2] * v[2][j] for j in range(3)]
+        k = t[i] - (ia[i][0] * vw_o[0] + ia[i][1] * vw_o[1] + ia[i][2] * vw_o[2])
+        bounds.append((k + sum(min(m[j] * ends[j][0], m[j] * ends[j][1]) for j in range(3)),
+                       k + sum(max(m[j] * ends[j][0], m[j] * ends[j][1]) for j in range(3))))
+    slack = 1e-9 * max(1.0, max(abs(x) for b in bounds for x in b) + 1.0)
+    pmin = np.array([b[0] - slack for b in bounds])
+    pmax = np.array([b[1] + slack for b in bounds])
     return fwd, pmin, pmax
 
 
@@ -153,4 +134,4 @@ def z_ranges(shell, nb, leaf_shift, fwd, pmin, pmax, row0, col0, tile_shift, til
                     tile_hi[ty, tx] = zh
 
 
-follow_sources(inverse3, frame, z_ranges)
+follow_sources(z_ranges)

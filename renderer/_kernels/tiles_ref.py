@@ -1,5 +1,5 @@
 """Plain-numpy twins of :mod:`renderer._kernels.tiles`: ``frame`` with numpy's inverses
-(equal to the kernel's cofactors to rounding), ``z_ranges`` with the same bounds in the same
+(equal to the kernel module's cofactors in plain Python to rounding), ``z_ranges`` with the same bounds in the same
 order of operations, computed for all leaves at once; then each leaf's tiles are widened in
 turn."""
 
