@@ -280,7 +280,7 @@ def _check_leaves(mins: np.ndarray, shape_zyx, leaf: int) -> None:
                          f" in leaves of {leaf}")
 
 
-def minmax(stats, shape_zyx) -> Octree:
+def minmax(stats, shape_zyx, backend: str = "numba") -> Octree:
     """Leaves for the MIP / MinIP leaps over a (sub)volume of ``shape_zyx``: every leaf
     sampled, scalar range from ``stats`` (its :func:`leaf_stats` with the edge
     ``leaf_size(shape_zyx, composite=False)``)."""
@@ -289,7 +289,7 @@ def minmax(stats, shape_zyx) -> Octree:
     _check_leaves(mins, shape_zyx, leaf)
     nb = mins.shape[:3]
     return Octree(np.zeros(nb, np.uint8), np.zeros(nb + (4,), np.float32), mins[..., 0].copy(),
-                  maxs[..., 0].copy(), np.zeros(nb), leaf, 0.0)
+                  maxs[..., 0].copy(), np.zeros(nb), leaf, 0.0, backend=backend)
 
 
 def without_shortcut(tree: Octree) -> Octree:

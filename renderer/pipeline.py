@@ -258,7 +258,8 @@ def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, da
             return None, Stage("octree", "skipped", 0.0, why)
         clock = Clock()
         tree, status = _cached(sc.volume, ("minmax-tree", sc.backend, sc.rkey),
-                               lambda: octree_stage.minmax(_leaf_stats(sc, sc.scalar), sc.scalar.shape[:3]))
+                               lambda: octree_stage.minmax(_leaf_stats(sc, sc.scalar), sc.scalar.shape[:3],
+                                                           sc.backend))
         return tree, Stage("octree", status, clock.lap(), f"{p.mode}: leaps over leaves that cannot change the ray")
     step = float(sc.step_ratio)
     stats = None

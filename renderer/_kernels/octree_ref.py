@@ -1,5 +1,6 @@
 """Plain-numpy twins of :mod:`renderer._kernels.octree`: ``leaf_minmax`` (separable block
-min/max), ``table_leaves`` and ``leaf_levels`` (the same arrays, whole-array operations)."""
+min/max), ``table_leaves``, ``leaf_levels`` and ``shell`` (the same arrays, whole-array
+operations)."""
 
 from __future__ import annotations
 

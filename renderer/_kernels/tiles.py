@@ -1,12 +1,13 @@
-"""Numba kernel of the warp's per-frame screen tiles: where along z the rays of a tile can
-meet a leaf that is not empty.
+"""The warp's per-frame screen tiles: where along z the rays of a tile can meet a leaf that
+is not empty (the numba kernel ``z_ranges``, and ``frame``, its per-warp setup in plain
+Python).
 
 The screen window of a warp is cut into tiles of ``1 << tile_shift`` x ``1 << tile_shift``
 rays.  A ray enters and leaves the leaves that are not empty through the faces of the ones
-on the region's surface (``Octree.shell``), and each of those is projected as a box: its data-space box (the first
-and last leaves of an axis reach out to where the warp's samples can lie, ``pmin`` /
-``pmax``, as clamping maps those points into them) goes to the screen through the inverse
-of the warp's affine, and the screen-space bounding box of that parallelepiped widens the z
+on the region's surface (``Octree.shell``), and each of those is projected as a box: its
+data-space box (the first and last leaves of an axis reach out to where the warp's samples
+can lie, ``pmin`` / ``pmax``, as clamping maps those points into them) goes to the screen
+through the inverse of the warp's affine, and the screen-space bounding box of that parallelepiped widens the z
 range of every tile it overlaps.  A composite ray then starts and ends inside its tile's
 range: every sample outside it lies in an empty leaf, which the ray would leap over anyway.
 So the images do not change; what goes is the leading and trailing leaps through the empty
