@@ -175,40 +175,6 @@ def _empty_distance(empty: np.ndarray) -> np.ndarray:
     return dist
 
 
-def _range_max_table(values: np.ndarray) -> np.ndarray:
-    """Sparse table for O(1) range maxima over a 1-D array: float64 [levels, len(values)],
-    row l the maxima of the runs values[i : i + 2**l] (the row's tail past the last full run
-    is -inf and never read)."""
-    n = len(values)
-    table = np.full((max(1, n.bit_length()), n), -np.inf)
-    table[0] = values
-    k = 1
-    while 2 * k <= n:
-        lvl = k.bit_length()
-        table[lvl, : n - 2 * k + 1] = np.maximum(table[lvl - 1, : n - 2 * k + 1], table[lvl - 1, k: n - k + 1])
-        k *= 2
-    return table
-
-
-@functools.lru_cache(maxsize=8)
-def _log2(n: int) -> np.ndarray:
-    """int64 [n + 1]: floor(log2(k)) at k >= 1 (0 at k = 0), read-only (cached per n)."""
-    log2 = np.zeros(n + 1, np.int64)
-    log2[1:] = np.floor(np.log2(np.arange(1, n + 1)))
-    log2.flags.writeable = False
-    return log2
-
-
-def _range_max(table: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
-    """max(values[i0..i1]) elementwise (inclusive), i0 <= i1: the larger of the two runs of
-    2**j values that start at i0 and end at i1 (j from a table of floor(log2) per length,
-    and both runs read from the flat table in one gather each)."""
-    n = table.shape[1]
-    j = _log2(n)[i1 - i0 + 1]
-    flat = table.ravel()
-    return np.maximum(flat[j * n + i0], flat[j * n + i1 - np.left_shift(1, j) + 1])
-
-
 def leaf_size(shape_zyx, composite: bool = True) -> int:
     """Leaf edge for a (sub)volume of this shape.  Finer leaves skip more of the empty space
     around thin structures, but every ray then runs through more leaves, each with its own
@@ -238,6 +204,7 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
     if not 0.0 <= threshold <= 255.0:
         raise ValueError(f"octree_threshold must be in [0, 255], got {threshold!r}")
     leaf = leaf_size(data4.shape[:3])
+    limit = threshold / 255.0
     mins, maxs = leaf_stats(data4, backend, leaf) if stats is None else stats
     _check_leaves(mins, data4.shape[:3], leaf)
     ch = mins.shape[-1]
@@ -249,20 +216,18 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
         nb = mins.shape[:3]
         flag, amax, hconst = np.empty(nb, np.uint8), np.empty(nb), np.empty(nb + (4,), np.float32)
         (octree_kernel if backend == "numba" else octree_ref).table_leaves(
-            mins, maxs, vtab, int(vbase), _range_max_table(vtab[:, 3]), _log2(vtab.shape[0]), threshold / 255.0, flag,
-            amax, hconst)
+            mins, maxs, vtab, int(vbase), octree_ref.range_max_table(vtab[:, 3]), octree_ref.log2_table(vtab.shape[0]),
+            limit, flag, amax, hconst)
         return _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend)
     else:
         k = lut.shape[0]
         i0 = np.clip(np.floor((mins[..., 0] - lut_lo) * lut_scale), 0, k - 1).astype(np.int64)
         i1 = np.clip(np.ceil((maxs[..., 0] - lut_lo) * lut_scale), 0, k - 1).astype(np.int64)
-        amax = _range_max(_range_max_table(lut[:, 3]), i0.ravel(), i1.ravel()).reshape(i0.shape)
+        amax = octree_ref.range_max(octree_ref.range_max_table(lut[:, 3]), octree_ref.log2_table(k), i0, i1)
         homog = (mins == maxs).all(axis=-1)
         hconst = np.zeros(mins.shape[:3] + (4,), dtype=np.float32)
         hconst[..., :ch] = mins
-    empty = amax <= threshold / 255.0
-    flag = np.where(empty, LEAF_EMPTY, np.where(homog, LEAF_HOMOGENEOUS, LEAF_SAMPLE)).astype(np.uint8)
-    return _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend)
+    return _tree(octree_ref.leaf_flags(amax, limit, homog), hconst, mins, maxs, amax, leaf, threshold, backend)
 
 
 def _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend) -> Octree:

@@ -1,8 +1,11 @@
 """Plain-numpy twins of :mod:`renderer._kernels.octree`: ``leaf_minmax`` (separable block
 min/max), ``table_leaves``, ``leaf_levels`` and ``shell`` (the same arrays, whole-array
-operations)."""
+operations); and the numpy pieces the octree build shares with them (the sparse table of
+range maxima, the leaf flags, the pyramid's halving)."""
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -34,14 +37,52 @@ def leaf_minmax(data, bsize, mins, maxs):
     maxs[...] = hi
 
 
+def range_max_table(values: np.ndarray) -> np.ndarray:
+    """Sparse table for O(1) range maxima over a 1-D array: float64 [levels, len(values)],
+    row l the maxima of the runs values[i : i + 2**l] (the row's tail past the last full run
+    is -inf and never read)."""
+    n = len(values)
+    table = np.full((max(1, n.bit_length()), n), -np.inf)
+    table[0] = values
+    k = 1
+    while 2 * k <= n:
+        lvl = k.bit_length()
+        table[lvl, : n - 2 * k + 1] = np.maximum(table[lvl - 1, : n - 2 * k + 1], table[lvl - 1, k: n - k + 1])
+        k *= 2
+    return table
+
+
+@functools.lru_cache(maxsize=8)
+def log2_table(n: int) -> np.ndarray:
+    """int64 [n + 1]: floor(log2(k)) at k >= 1 (0 at k = 0), read-only (cached per n)."""
+    log2 = np.zeros(n + 1, np.int64)
+    log2[1:] = np.floor(np.log2(np.arange(1, n + 1)))
+    log2.flags.writeable = False
+    return log2
+
+
+def range_max(table: np.ndarray, log2: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
+    """max(values[i0..i1]) elementwise (inclusive), i0 <= i1, from :func:`range_max_table`:
+    the larger of the two runs of 2**j values that start at i0 and end at i1 (j =
+    ``log2[length]``, :func:`log2_table`; both runs read from the flat table in one gather
+    each)."""
+    n = table.shape[1]
+    j = log2[i1 - i0 + 1]
+    flat = table.ravel()
+    return np.maximum(flat[j * n + i0], flat[j * n + i1 - np.left_shift(1, j) + 1])
+
+
+def leaf_flags(amax: np.ndarray, limit: float, homog: np.ndarray) -> np.ndarray:
+    """uint8 flags: LEAF_EMPTY where the largest opacity ``amax`` <= ``limit``, else
+    LEAF_HOMOGENEOUS where ``homog``, else LEAF_SAMPLE."""
+    return np.where(amax <= limit, LEAF_EMPTY, np.where(homog, LEAF_HOMOGENEOUS, LEAF_SAMPLE)).astype(np.uint8)
+
+
 def table_leaves(mins, maxs, vtab, vbase, rmax, log2, limit, flag, amax, hconst):
     i0 = mins[..., 0].astype(np.int64) - vbase
     i1 = maxs[..., 0].astype(np.int64) - vbase
-    n = rmax.shape[1]
-    j = log2[i1 - i0 + 1]
-    flat = rmax.ravel()
-    amax[...] = np.maximum(flat[j * n + i0], flat[j * n + i1 - np.left_shift(1, j) + 1])
-    flag[...] = np.where(amax <= limit, LEAF_EMPTY, np.where(i0 == i1, LEAF_HOMOGENEOUS, LEAF_SAMPLE))
+    amax[...] = range_max(rmax, log2, i0, i1)
+    flag[...] = leaf_flags(amax, limit, i0 == i1)
     hconst[...] = np.take(vtab.astype(np.float32), i0, axis=0)
 
 

@@ -172,7 +172,7 @@ def test_range_max_is_the_maximum_over_the_range(rng, n):
     i1 = np.minimum(n - 1, i0 + rng.integers(0, n, 3000))
     i0[:2], i1[:2] = (0, n - 1), (n - 1, n - 1)  # the whole range and the last value alone
     want = np.array([v[a:b + 1].max() for a, b in zip(i0, i1)], np.float64)
-    assert np.array_equal(octree._range_max(octree._range_max_table(v), i0, i1), want)
+    assert np.array_equal(octree_ref.range_max(octree_ref.range_max_table(v), octree_ref.log2_table(n), i0, i1), want)
 
 
 @pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 7), (11, 16, 33)])
