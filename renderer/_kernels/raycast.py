@@ -191,7 +191,6 @@ def warp_composite(
     elif mode == MODE_OVER_POST and shading and ntab.shape[0] > 0:
         table_mode = 2
     shade_corners = table_mode == 1 and shading
-    alpha_first = mode == MODE_OVER_PRE
     composite = mode == MODE_OVER_PRE or mode == MODE_OVER_POST
     lo0, lo1, lo2 = lo[0] - o[0], lo[1] - o[1], lo[2] - o[2]  # owned box about the origin
     hi0, hi1, hi2 = hi[0] - o[0], hi[1] - o[1], hi[2] - o[2]
@@ -328,7 +327,7 @@ def warp_composite(
                     else:
                         rz_ = s - o_s[2]
                         b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
-                                                alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
+                                                vtab, vbase, stab, normals, gmag, ntab, mtab,
                                                 table_mode, shade_corners, grey)
                     if mode == MODE_OVER_PRE:
                         if b3 <= 0.0:

@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from . import helper
+from .lanes import blend_rows, blend_shaded_rows, blend_voxels
 
 FILTER_ZOH = 0
 FILTER_TRILINEAR = 1
@@ -125,7 +126,7 @@ def _tri_ch(data, c, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
 
 
 @njit(inline="always")
-def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, gmag, ntab, mtab,
+def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gmag, ntab, mtab,
            table_mode, shade_corners, grey):
     """Sample data[z, y, x, :] at data index (px, py, pz); returns 4 float64 channels.
 
@@ -133,10 +134,13 @@ def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, 
     integer scalars classified per corner through ``vtab`` (shaded per corner if
     ``shade_corners``); 2: the scalar and the interpolated gradient of the corners'
     quantised gradients (direction ``ntab[normals]``, length ``mtab[gmag]``).
-    ``alpha_first`` (premultiplied RGBA): alpha is sampled first and, where it is 0, the
-    colours are not read: non-negative weights make them exactly 0 too.  ``grey`` (table
-    mode 1, a table with r == g == b in every row): only the red channel is blended and
-    returned three times, the same value bit for bit with a quarter of the work per corner.
+
+    Trilinear samples blend the 4 channels of each corner together, in SIMD lanes
+    (:mod:`renderer._kernels.lanes`), bit for bit the scalar ``_tri`` per channel.  Shaded
+    table mode 1 blends alpha alone first and, where it is 0, reads no normal: non-negative
+    weights make the shaded colours exactly 0 too.  ``grey`` (zero-order hold in table mode
+    1, a table with r == g == b in every row): only the red channel is read and returned
+    three times.
     """
     nz, ny, nx = data.shape[0], data.shape[1], data.shape[2]
     if filt == FILTER_ZOH:
@@ -175,34 +179,21 @@ def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, 
         k101 = _row(data[z1, y0, x1, 0], vbase)
         k110 = _row(data[z1, y1, x0, 0], vbase)
         k111 = _row(data[z1, y1, x1, 0], vbase)
+        if not shade_corners:
+            return blend_rows(vtab, k000, k001, k010, k011, k100, k101, k110, k111, gx, fx, w00, w01, w10, w11)
         a = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
                  vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
         if a <= 0.0:
             return 0.0, 0.0, 0.0, a
-        if grey:
-            r = _tri(_corner_r(vtab, stab, normals, shade_corners, k000, z0, y0, x0),
-                     _corner_r(vtab, stab, normals, shade_corners, k001, z0, y0, x1),
-                     _corner_r(vtab, stab, normals, shade_corners, k010, z0, y1, x0),
-                     _corner_r(vtab, stab, normals, shade_corners, k011, z0, y1, x1),
-                     _corner_r(vtab, stab, normals, shade_corners, k100, z1, y0, x0),
-                     _corner_r(vtab, stab, normals, shade_corners, k101, z1, y0, x1),
-                     _corner_r(vtab, stab, normals, shade_corners, k110, z1, y1, x0),
-                     _corner_r(vtab, stab, normals, shade_corners, k111, z1, y1, x1), gx, fx, w00, w01, w10, w11)
-            return r, r, r, a
-        r000, g000, b000 = _corner_rgb(vtab, stab, normals, shade_corners, k000, z0, y0, x0)
-        r001, g001, b001 = _corner_rgb(vtab, stab, normals, shade_corners, k001, z0, y0, x1)
-        r010, g010, b010 = _corner_rgb(vtab, stab, normals, shade_corners, k010, z0, y1, x0)
-        r011, g011, b011 = _corner_rgb(vtab, stab, normals, shade_corners, k011, z0, y1, x1)
-        r100, g100, b100 = _corner_rgb(vtab, stab, normals, shade_corners, k100, z1, y0, x0)
-        r101, g101, b101 = _corner_rgb(vtab, stab, normals, shade_corners, k101, z1, y0, x1)
-        r110, g110, b110 = _corner_rgb(vtab, stab, normals, shade_corners, k110, z1, y1, x0)
-        r111, g111, b111 = _corner_rgb(vtab, stab, normals, shade_corners, k111, z1, y1, x1)
-        return (
-            _tri(r000, r001, r010, r011, r100, r101, r110, r111, gx, fx, w00, w01, w10, w11),
-            _tri(g000, g001, g010, g011, g100, g101, g110, g111, gx, fx, w00, w01, w10, w11),
-            _tri(b000, b001, b010, b011, b100, b101, b110, b111, gx, fx, w00, w01, w10, w11),
-            a,
-        )
+        n000, n001, n010, n011 = normals[z0, y0, x0], normals[z0, y0, x1], normals[z0, y1, x0], normals[z0, y1, x1]
+        n100, n101, n110, n111 = normals[z1, y0, x0], normals[z1, y0, x1], normals[z1, y1, x0], normals[z1, y1, x1]
+        return blend_shaded_rows(
+            vtab, k000, k001, k010, k011, k100, k101, k110, k111,
+            np.float64(stab[n000, 0]), np.float64(stab[n001, 0]), np.float64(stab[n010, 0]), np.float64(stab[n011, 0]),
+            np.float64(stab[n100, 0]), np.float64(stab[n101, 0]), np.float64(stab[n110, 0]), np.float64(stab[n111, 0]),
+            np.float64(stab[n000, 1]), np.float64(stab[n001, 1]), np.float64(stab[n010, 1]), np.float64(stab[n011, 1]),
+            np.float64(stab[n100, 1]), np.float64(stab[n101, 1]), np.float64(stab[n110, 1]), np.float64(stab[n111, 1]),
+            gx, fx, w00, w01, w10, w11)
     if ch == 1 or table_mode == 2:
         v0 = _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
         if table_mode != 2:
@@ -221,9 +212,4 @@ def sample(data, px, py, pz, filt, ch, alpha_first, vtab, vbase, stab, normals, 
             _tri(uy000, uy001, uy010, uy011, uy100, uy101, uy110, uy111, gx, fx, w00, w01, w10, w11),
             _tri(uz000, uz001, uz010, uz011, uz100, uz101, uz110, uz111, gx, fx, w00, w01, w10, w11),
         )
-    a = _tri_ch(data, 3, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
-    if alpha_first and a <= 0.0:
-        return 0.0, 0.0, 0.0, a
-    return (_tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11),
-            _tri_ch(data, 1, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11),
-            _tri_ch(data, 2, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11), a)
+    return blend_voxels(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)

@@ -1,0 +1,193 @@
+"""Four-lane (SIMD) device functions of the warp kernel: the trilinear blend of the four
+channels of eight corners at once.
+
+A pre-classified sample reads each of its 8 corners' (r, g, b, a): a row of the per-value
+table ``vtab`` [V, 4] (integer scalars; shaded per corner or not), or a voxel of a stored
+[nz, ny, nx, 4] RGBA volume.  Written per channel, that is 32 scalar loads and 4 x 19
+scalar flops; numba compiles with LLVM's SLP vectorizer off, so it stays scalar.  Here each
+corner is one 256-bit load (a <4 x double>; float32 or integer rows are widened), and the
+blend is 19 vector operations on the four channels together.  (The same for the gradient
+of post-classified shading and for the LUT's interpolation took as long as the scalar code:
+docs/performance.md, tenth round.)
+
+Every lane does exactly the scalar operations of ``sampling._tri`` in the same order (no
+fused multiply-add, no reassociation: plain IEEE ``fmul`` / ``fadd`` in LLVM IR), so a
+channel comes out bit for bit as the scalar blend gives it.  With ``NUMBA_DISABLE_JIT=1``
+the same names are plain-Python functions that do the scalar arithmetic.
+
+Corner order throughout: d[z y x] = 000, 001, 010, 011, 100, 101, 110, 111; weights as
+``sampling._tri``: ``gx = 1 - fx``, ``w00 = (1 - fy)(1 - fz)``, ``w01 = fy (1 - fz)``,
+``w10 = (1 - fy) fz``, ``w11 = fy fz``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from llvmlite import ir
+from numba import config, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+
+def _tri(d, gx, fx, w00, w01, w10, w11):
+    """The scalar blend (``sampling._tri``'s order of operations) of 8 values or arrays."""
+    return (d[0] * gx + d[1] * fx) * w00 + (d[2] * gx + d[3] * fx) * w01 + (d[4] * gx + d[5] * fx) * w10 + (
+        d[6] * gx + d[7] * fx
+    ) * w11
+
+
+class _Vec:
+    """IR helpers for <4 x double> work inside one intrinsic's codegen."""
+
+    def __init__(self, context, builder):
+        self.ir, self.context, self.b = ir, context, builder
+        self.f64 = ir.DoubleType()
+        self.v4 = ir.VectorType(self.f64, 4)
+        self.i32 = ir.IntType(32)
+
+    def row(self, aryty, aryval, *index):
+        """Row ``index`` (all but the last axis) of a numeric array whose last axis has at least
+        4 entries: its channels 0-3 as <4 x double> (converted as numba converts a scalar of
+        that dtype to float64).  One vector load from a C-contiguous array; four scalar loads
+        from any other layout (a brick's view), whose channels need not be adjacent."""
+        ary = self.context.make_array(aryty)(self.context, self.b, aryval)
+        shape, strides = cgutils.unpack_tuple(self.b, ary.shape), cgutils.unpack_tuple(self.b, ary.strides)
+        elt = self.context.get_data_type(aryty.dtype)
+        velt = self.ir.VectorType(elt, 4)
+
+        def ptr(c):
+            return cgutils.get_item_pointer2(self.context, self.b, ary.data, shape, strides, aryty.layout,
+                                             [*index, self.context.get_constant(types.intp, c)])
+
+        if aryty.layout == "C":
+            vec = self.b.load(self.b.bitcast(ptr(0), velt.as_pointer()), align=aryty.dtype.bitwidth // 8)
+        else:
+            vec = self.ir.Constant(velt, self.ir.Undefined)
+            for c in range(4):
+                vec = self.b.insert_element(vec, self.b.load(ptr(c)), self.ir.Constant(self.i32, c))
+        if aryty.dtype == types.float64:
+            return vec
+        if isinstance(aryty.dtype, types.Float):
+            return self.b.fpext(vec, self.v4)
+        if aryty.dtype.signed:
+            return self.b.sitofp(vec, self.v4)
+        return self.b.uitofp(vec, self.v4)
+
+    def splat(self, x):
+        ir = self.ir
+        u = self.b.insert_element(ir.Constant(self.v4, ir.Undefined), x, ir.Constant(self.i32, 0))
+        return self.b.shuffle_vector(u, ir.Constant(self.v4, ir.Undefined), ir.Constant(ir.VectorType(self.i32, 4), [0] * 4))
+
+    def blend(self, d, gx, fx, w00, w01, w10, w11):
+        """``sampling._tri`` lane by lane over the 8 corner vectors ``d``."""
+        b = self.b
+        sgx, sfx = self.splat(gx), self.splat(fx)
+
+        def pair(p, q, w):
+            return b.fmul(b.fadd(b.fmul(p, sgx), b.fmul(q, sfx)), self.splat(w))
+
+        acc = b.fadd(pair(d[0], d[1], w00), pair(d[2], d[3], w01))
+        acc = b.fadd(acc, pair(d[4], d[5], w10))
+        return b.fadd(acc, pair(d[6], d[7], w11))
+
+    def lane(self, v, i):
+        return self.b.extract_element(v, self.ir.Constant(self.i32, i))
+
+    def with_lane3(self, v, w):
+        """v with lane 3 taken from w."""
+        ir = self.ir
+        return self.b.shuffle_vector(v, w, ir.Constant(ir.VectorType(self.i32, 4), [0, 1, 2, 7]))
+
+    def tuple4(self, sig, v):
+        return self.context.make_tuple(self.b, sig.return_type, [self.lane(v, i) for i in range(4)])
+
+
+def _table(tab, ndim=2):
+    return isinstance(tab, types.Array) and tab.ndim == ndim and isinstance(tab.dtype, (types.Float, types.Integer))
+
+
+def _intp(context, builder, signature, args, i):
+    return context.cast(builder, args[i], signature.args[i], types.intp)
+
+
+@intrinsic
+def _blend_rows(typingctx, tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
+    if not _table(tab):
+        return None
+    sig = types.UniTuple(types.float64, 4)(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11)
+
+    def codegen(context, builder, signature, args):
+        v = _Vec(context, builder)
+        rows = [v.row(signature.args[0], args[0], _intp(context, builder, signature, args, 1 + i)) for i in range(8)]
+        return v.tuple4(signature, v.blend(rows, *args[9:15]))
+
+    return sig, codegen
+
+
+@intrinsic
+def _blend_voxels(typingctx, data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
+    if not _table(data, 4):
+        return None
+    sig = types.UniTuple(types.float64, 4)(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
+
+    def codegen(context, builder, signature, args):
+        v = _Vec(context, builder)
+        z, y, x = ((_intp(context, builder, signature, args, i), _intp(context, builder, signature, args, i + 1))
+                   for i in (1, 3, 5))
+        rows = [v.row(signature.args[0], args[0], z[i], y[j], x[k]) for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+        return v.tuple4(signature, v.blend(rows, *args[7:13]))
+
+    return sig, codegen
+
+
+@intrinsic
+def _blend_shaded_rows(typingctx, tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
+                       s0, s1, s2, s3, s4, s5, s6, s7, gx, fx, w00, w01, w10, w11):
+    if not _table(tab):
+        return None
+    sig = types.UniTuple(types.float64, 4)(tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
+                                           s0, s1, s2, s3, s4, s5, s6, s7, gx, fx, w00, w01, w10, w11)
+
+    def codegen(context, builder, signature, args):
+        v = _Vec(context, builder)
+        corners = []
+        for i in range(8):
+            row = v.row(signature.args[0], args[0], _intp(context, builder, signature, args, 1 + i))
+            a = v.splat(v.lane(row, 3))
+            c = builder.fadd(builder.fmul(row, v.splat(args[9 + i])), builder.fmul(a, v.splat(args[17 + i])))
+            c = builder.select(builder.fcmp_ordered("<", c, a), c, a)
+            corners.append(v.with_lane3(c, row))
+        return v.tuple4(signature, v.blend(corners, *args[25:31]))
+
+    return sig, codegen
+
+
+def _py_blend_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
+    rows = [np.asarray(tab[k, :4], dtype=np.float64) for k in (k0, k1, k2, k3, k4, k5, k6, k7)]
+    return tuple(float(c) for c in _tri(rows, gx, fx, w00, w01, w10, w11))
+
+
+def _py_blend_voxels(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
+    rows = [np.asarray(data[z, y, x, :4], dtype=np.float64) for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)]
+    return tuple(float(c) for c in _tri(rows, gx, fx, w00, w01, w10, w11))
+
+
+def _py_blend_shaded_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
+                          s0, s1, s2, s3, s4, s5, s6, s7, gx, fx, w00, w01, w10, w11):
+    corners = []
+    for k, f, s in zip((k0, k1, k2, k3, k4, k5, k6, k7), (f0, f1, f2, f3, f4, f5, f6, f7), (s0, s1, s2, s3, s4, s5, s6, s7)):
+        row = np.asarray(tab[k, :4], dtype=np.float64)
+        a = row[3]
+        c = row * f + a * s
+        c = np.where(c < a, c, a)
+        c[3] = a
+        corners.append(c)
+    return tuple(float(c) for c in _tri(corners, gx, fx, w00, w01, w10, w11))
+
+
+if config.DISABLE_JIT:
+    blend_rows, blend_voxels = _py_blend_rows, _py_blend_voxels
+    blend_shaded_rows = _py_blend_shaded_rows
+else:
+    blend_rows, blend_voxels = _blend_rows, _blend_voxels
+    blend_shaded_rows = _blend_shaded_rows
