@@ -23,7 +23,11 @@ cannot change the ray's running value) the ray climbs to the largest such node o
 pyramid and leaps to where it leaves it (composite modes: or, if that is farther, where it
 leaves the cube of empty leaves around the leaf, from a per-leaf Chebyshev distance);
 otherwise it samples to the exit of the leaf, or (composite modes) of the largest node all
-of whose leaves are plain sampled leaves.  The walk's helpers are in
+of whose leaves are plain sampled leaves.  A MIP (MinIP) ray first takes its own sample at
+the screen z where the ray before it in the row found its maximum (minimum): neighbours
+peak at nearly the same depth, so the running value starts near the ray's final one and
+more leaves can be leapt.  That sample is one the ray owns, so the result is the maximum
+(minimum) of the same samples as without it; ``zfirst`` is still the first owned voxel.  The walk's helpers are in
 :mod:`renderer._kernels.walk`.  A run ends 1e-7 of a step
 before the exit, so a sample on a face is re-tested on its own.  Homogeneous leaves yield
 their constant.
@@ -89,6 +93,19 @@ def _unshear(pu, pv, a, b, flip):
     if flip:
         return -pu, -pv
     return pu, pv
+
+
+@helper
+def _owns(s, zi0, zi1, o_sz, ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
+    """Whether the ray's screen voxel at screen z ``s`` is owned: inside [zi0, zi1] for
+    certain, elsewhere by the inverse permutation's two remaining un-shears."""
+    if zi0 <= s <= zi1:
+        return True
+    qz, qx = _unshear(s - o_sz, ux, ay, by, fy)
+    if qx < lo0 or qx >= hi0:
+        return False
+    qy, qz = _unshear(uy, qz, ax, bx, fx)
+    return not (qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2)
 
 
 @threaded
@@ -202,6 +219,7 @@ def warp_composite(
     zmax = ns_z - 1.0
     box_clip = use_tree and composite and not leaf_bounds(leaf_box, bsize, nbx, nby, nbz)[6]
     tile_clip = use_tree and composite and tile_lo.shape[0] > 0
+    seed = use_tree and (mode == MODE_MIP or mode == MODE_MINIP)
     # Rows are dealt out round-robin, so that every part gets rows from the whole window
     # (the middle rows cost the most).
     for r in range(part, rows, nparts):
@@ -209,6 +227,7 @@ def warp_composite(
         n_owned = 0
         n_visit = 0
         n_leap = 0
+        z_seed = -1  # screen z of the last ray's maximum (MIP) / minimum (MinIP); -1: none
         for c in range(cols):
             sx = col0 + c
             # the ray's screen z-range where it can own voxels (box grown by the margin) ...
@@ -245,6 +264,22 @@ def warp_composite(
             px0 = inv_affine[0, 0] * rx_ + inv_affine[0, 1] * ry_ + (inv_affine[0, 3] - data_off[0])
             py0 = inv_affine[1, 0] * rx_ + inv_affine[1, 1] * ry_ + (inv_affine[1, 3] - data_off[1])
             pz0 = inv_affine[2, 0] * rx_ + inv_affine[2, 1] * ry_ + (inv_affine[2, 3] - data_off[2])
+            z_arg = -1
+            if seed:
+                # the first owned voxel (what the walk from an unset extreme records) ...
+                for s in range(z_start, z_end + 1):
+                    if _owns(s, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
+                        zf = s
+                        break
+                # ... and this ray's own sample at the depth of the left neighbour's extreme
+                if zf <= z_seed <= z_end and _owns(z_seed, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx,
+                                                   lo0, lo1, lo2, hi0, hi1, hi2):
+                    rz_ = z_seed - o_s[2]
+                    acc0 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch, vtab, vbase,
+                                  stab, normals, gmag, ntab, mtab, table_mode, shade_corners, grey)[0]
+                    acc1 = 1.0
+                    n_owned += 1
+                    z_arg = z_seed
             done = False
             sz = z_start
             while sz <= z_end and not done:
@@ -308,15 +343,9 @@ def warp_composite(
                 n_visit += last + 1 - sz
                 n_owned += last + 1 - sz
                 for s in range(sz, last + 1):
-                    if s < zi0 or s > zi1:
-                        qz, qx = _unshear(s - o_s[2], ux, ay, by, fy)
-                        if qx < lo0 or qx >= hi0:
-                            n_owned -= 1
-                            continue
-                        qy, qz = _unshear(uy, qz, ax, bx, fx)
-                        if qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2:
-                            n_owned -= 1
-                            continue
+                    if not _owns(s, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
+                        n_owned -= 1
+                        continue
                     if zf == ZNONE:
                         zf = s
                     if homogeneous:
@@ -365,6 +394,7 @@ def warp_composite(
                     elif mode == MODE_MIP:
                         if b0 > acc0:
                             acc0 = b0
+                            z_arg = s
                         acc1 += 1.0
                         if use_tree and pyr_max[(bzl * nby + byl) * nbx + bxl] <= acc0:
                             n_visit -= last - s
@@ -373,6 +403,7 @@ def warp_composite(
                     elif mode == MODE_MINIP:
                         if b0 < acc0:
                             acc0 = b0
+                            z_arg = s
                         acc1 += 1.0
                         if use_tree and pyr_min[(bzl * nby + byl) * nbx + bxl] >= acc0:
                             n_visit -= last - s
@@ -382,6 +413,8 @@ def warp_composite(
                         acc0 += b0
                         acc1 += 1.0
                 sz = last + 1
+            if z_arg >= 0:
+                z_seed = z_arg
             out[r, c, 0] = acc0
             out[r, c, 1] = acc1
             out[r, c, 2] = acc2

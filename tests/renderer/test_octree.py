@@ -120,6 +120,24 @@ def test_mip_leaps_change_nothing(head, mode, filt, angles):
     assert np.array_equal(on.image, off.image)
 
 
+@pytest.mark.parametrize("mode", ["mip", "minip"])
+@pytest.mark.parametrize("angles", [(0, 0, 0), (30, -20, 75), (100, -135, 170), (91, 44, -13)])
+def test_mip_seeded_from_the_neighbour_changes_nothing(rng, mode, angles):
+    """A MIP / MinIP ray starts from its own sample at its left neighbour's extreme depth.
+    On noise with a bright and a dark blob (extremes at every depth, neighbours disagree)
+    the image and the first owned depths are those of the exhaustive walk, bit for bit."""
+    data = rng.normal(100.0, 20.0, size=(30, 34, 38)).astype(np.float32)
+    z, y, x = np.mgrid[:30, :34, :38]
+    data[(z - 20) ** 2 + (y - 10) ** 2 + (x - 25) ** 2 < 40] += 120.0
+    data[(z - 8) ** 2 + (y - 22) ** 2 + (x - 12) ** 2 < 30] -= 90.0
+    vol = Volume(data)
+    p = RenderParams(*angles, mode=mode)
+    off = render(vol, p.with_(octree="off"))
+    on = render(vol, p.with_(octree="on"))
+    assert on.info["octree_used"] and on.info["leapt"] > 0
+    assert np.array_equal(on.image, off.image)
+
+
 def test_average_never_leaps():
     vol = Volume(sphere(16)[0])
     res = render(vol, RenderParams(mode="average", octree="on"))
