@@ -265,23 +265,19 @@ def warp_composite(
             py0 = inv_affine[1, 0] * rx_ + inv_affine[1, 1] * ry_ + (inv_affine[1, 3] - data_off[1])
             pz0 = inv_affine[2, 0] * rx_ + inv_affine[2, 1] * ry_ + (inv_affine[2, 3] - data_off[2])
             z_arg = -1
+            sz = z_start
+            seeding = False  # the first run is the seed voxel alone; the walk then starts at z_start
             if seed:
                 # the first owned voxel (what the walk from an unset extreme records) ...
                 for s in range(z_start, z_end + 1):
                     if _owns(s, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
                         zf = s
                         break
-                # ... and this ray's own sample at the depth of the left neighbour's extreme
-                if zf <= z_seed <= z_end and _owns(z_seed, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx,
-                                                   lo0, lo1, lo2, hi0, hi1, hi2):
-                    rz_ = z_seed - o_s[2]
-                    acc0 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch, vtab, vbase,
-                                  stab, normals, gmag, ntab, mtab, table_mode, shade_corners, grey)[0]
-                    acc1 = 1.0
-                    n_owned += 1
-                    z_arg = z_seed
+                # ... and this ray's own voxel at the depth of the left neighbour's extreme
+                if zf <= z_seed <= z_end:
+                    seeding = True
+                    sz = z_seed
             done = False
-            sz = z_start
             while sz <= z_end and not done:
                 last = z_end
                 homogeneous = False
@@ -331,7 +327,9 @@ def warp_composite(
                         last = int(math.ceil(t - _RUN_EPS)) - 1
                         if last < sz:
                             last = sz
-                    if lev >= 0:
+                    if seeding:
+                        last = sz
+                    elif lev >= 0:
                         n_visit += 1
                         n_leap += last - sz
                         sz = last + 1
@@ -413,6 +411,9 @@ def warp_composite(
                         acc0 += b0
                         acc1 += 1.0
                 sz = last + 1
+                if seeding:
+                    seeding = False
+                    sz = z_start
             if z_arg >= 0:
                 z_seed = z_arg
             out[r, c, 0] = acc0
