@@ -163,17 +163,25 @@ def _blend_shaded_rows(typingctx, tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f
 
 
 def _py_blend_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
+    """``blend_rows``: (c0, c1, c2, c3) float64, channels 0-3 of the rows k0..k7 of ``tab``
+    [V, C >= 4] (the 8 corners' table rows, in corner order) blended with the weights."""
     rows = [np.asarray(tab[k, :4], dtype=np.float64) for k in (k0, k1, k2, k3, k4, k5, k6, k7)]
     return tuple(float(c) for c in _tri(rows, gx, fx, w00, w01, w10, w11))
 
 
 def _py_blend_voxels(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
+    """``blend_voxels``: (c0, c1, c2, c3) float64, channels 0-3 of the 8 voxels
+    ``data[z, y, x]`` (z in (z0, z1), y in (y0, y1), x in (x0, x1); data [nz, ny, nx, C >= 4])
+    blended with the weights."""
     rows = [np.asarray(data[z, y, x, :4], dtype=np.float64) for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)]
     return tuple(float(c) for c in _tri(rows, gx, fx, w00, w01, w10, w11))
 
 
 def _py_blend_shaded_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
                           s0, s1, s2, s3, s4, s5, s6, s7, gx, fx, w00, w01, w10, w11):
+    """``blend_shaded_rows``: as ``blend_rows`` for premultiplied rows (r, g, b, a) shaded per
+    corner first: corner i's colour is ``min(c f_i + a s_i, a)`` per channel (f: ambient +
+    diffuse, s: specular, from the frame's table of its normal code), its alpha unchanged."""
     corners = []
     for k, f, s in zip((k0, k1, k2, k3, k4, k5, k6, k7), (f0, f1, f2, f3, f4, f5, f6, f7), (s0, s1, s2, s3, s4, s5, s6, s7)):
         row = np.asarray(tab[k, :4], dtype=np.float64)

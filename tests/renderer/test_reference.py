@@ -246,6 +246,21 @@ def test_tiny_volume_all_scenes(angles):
             assert err <= TOL
 
 
+@pytest.mark.nojit
+@pytest.mark.parametrize("angles", [(37, -61, 123), (170, -95, 135)])
+def test_tiny_integer_volume_classified_per_corner(angles):
+    """6x7x8 uint8 volume, pre-classified: the per-value table path (each corner classified,
+    and shaded, through tables; the SIMD blend of renderer._kernels.lanes, or its Python
+    fallback without the JIT) against the scipy reference."""
+    rng = np.random.default_rng(4)
+    vol = Volume((rng.random((6, 7, 8)) * 255).astype(np.uint8))
+    tf = _colour_tf(float(vol.data.min()), float(vol.data.max()))
+    for filt in ("zoh", "trilinear"):
+        for shading in (False, True):
+            err, _, _ = _compare(vol, RenderParams(*angles, filter=filt, classification="pre", shading=shading, tf=tf))
+            assert err <= TOL
+
+
 # anisotropic spacing and sampling != 1 (the virtual grid differs from the data grid)
 GRIDS = [((1.0, 1.0, 1.0), 2.0), ((1.0, 1.0, 1.0), 0.5), ((2.0, 1.0, 1.0), 1.0), ((1.0, 0.7, 1.3), 1.0), ((2.5, 1.0, 1.0), 1.5)]
 #: grids whose exact sample points include exact zoh ties (a coordinate = k + 1/2): zoh on
