@@ -27,8 +27,8 @@ of whose leaves are plain sampled leaves.  A MIP (MinIP) ray first takes its own
 the screen z where the ray before it in the row found its maximum (minimum): neighbours
 peak at nearly the same depth, so the running value starts near the ray's final one and
 more leaves can be leapt.  That sample is one the ray owns, so the result is the maximum
-(minimum) of the same samples as without it; ``zfirst`` is still the first owned voxel.  The walk's helpers are in
-:mod:`renderer._kernels.walk`.  A run ends 1e-7 of a step
+(minimum) of the same samples as without it; ``zfirst`` is still the first owned voxel.
+The walk's helpers are in :mod:`renderer._kernels.walk`.  A run ends 1e-7 of a step
 before the exit, so a sample on a face is re-tested on its own.  Homogeneous leaves yield
 their constant.
 
@@ -145,7 +145,8 @@ def warp_composite(
         Per-value premultiplied classification for pre-classification of integer scalars
         (``data`` with C = 1); V = 0 otherwise.
     grey : bool
-        ``vtab`` has r == g == b in every row: one colour channel is blended per corner.
+        ``vtab`` has r == g == b in every row: zero-order hold reads one colour channel (the
+        trilinear blend takes all four in one set of SIMD lanes either way).
     normals, gmag : uint16 [nz, ny, nx], uint8 [nz, ny, nx]
         Quantised gradient per voxel of ``data``: direction code and log-scale length code.
     ntab, mtab : float64 [N, 3], float64 [256]
