@@ -10,13 +10,13 @@ blend is 19 vector operations on the four channels together.  (The same for the 
 of post-classified shading and for the LUT's interpolation took as long as the scalar code:
 docs/performance.md, tenth round.)
 
-Every lane does exactly the scalar operations of ``sampling._tri`` in the same order (no
+Every lane does exactly the scalar operations of :func:`tri` in the same order (no
 fused multiply-add, no reassociation: plain IEEE ``fmul`` / ``fadd`` in LLVM IR), so a
 channel comes out bit for bit as the scalar blend gives it.  With ``NUMBA_DISABLE_JIT=1``
 the same names are plain-Python functions that do the scalar arithmetic.
 
 Corner order throughout: d[z y x] = 000, 001, 010, 011, 100, 101, 110, 111; weights as
-``sampling._tri``: ``gx = 1 - fx``, ``w00 = (1 - fy)(1 - fz)``, ``w01 = fy (1 - fz)``,
+:func:`tri` takes them: ``gx = 1 - fx``, ``w00 = (1 - fy)(1 - fz)``, ``w01 = fy (1 - fz)``,
 ``w10 = (1 - fy) fz``, ``w11 = fy fz``.
 """
 
@@ -29,10 +29,13 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 
-def _tri(d, gx, fx, w00, w01, w10, w11):
-    """The scalar blend (``sampling._tri``'s order of operations) of 8 values or arrays."""
-    return (d[0] * gx + d[1] * fx) * w00 + (d[2] * gx + d[3] * fx) * w01 + (d[4] * gx + d[5] * fx) * w10 + (
-        d[6] * gx + d[7] * fx
+def tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, w11):
+    """Trilinear blend of the 8 corners d[z y x] (scalars or arrays).  This is the one
+    order of operations every sampling path uses, so they agree bit for bit: the kernels
+    through ``sampling._tri`` (this function compiled), the lanes below op for op, and their
+    Python fallbacks by calling it."""
+    return (d000 * gx + d001 * fx) * w00 + (d010 * gx + d011 * fx) * w01 + (d100 * gx + d101 * fx) * w10 + (
+        d110 * gx + d111 * fx
     ) * w11
 
 
@@ -40,9 +43,8 @@ class _Vec:
     """IR helpers for <4 x double> work inside one intrinsic's codegen."""
 
     def __init__(self, context, builder):
-        self.ir, self.context, self.b = ir, context, builder
-        self.f64 = ir.DoubleType()
-        self.v4 = ir.VectorType(self.f64, 4)
+        self.context, self.b = context, builder
+        self.v4 = ir.VectorType(ir.DoubleType(), 4)
         self.i32 = ir.IntType(32)
 
     def row(self, aryty, aryval, *index):
@@ -53,7 +55,7 @@ class _Vec:
         ary = self.context.make_array(aryty)(self.context, self.b, aryval)
         shape, strides = cgutils.unpack_tuple(self.b, ary.shape), cgutils.unpack_tuple(self.b, ary.strides)
         elt = self.context.get_data_type(aryty.dtype)
-        velt = self.ir.VectorType(elt, 4)
+        velt = ir.VectorType(elt, 4)
 
         def ptr(c):
             return cgutils.get_item_pointer2(self.context, self.b, ary.data, shape, strides, aryty.layout,
@@ -62,9 +64,9 @@ class _Vec:
         if aryty.layout == "C":
             vec = self.b.load(self.b.bitcast(ptr(0), velt.as_pointer()), align=aryty.dtype.bitwidth // 8)
         else:
-            vec = self.ir.Constant(velt, self.ir.Undefined)
+            vec = ir.Constant(velt, ir.Undefined)
             for c in range(4):
-                vec = self.b.insert_element(vec, self.b.load(ptr(c)), self.ir.Constant(self.i32, c))
+                vec = self.b.insert_element(vec, self.b.load(ptr(c)), ir.Constant(self.i32, c))
         if aryty.dtype == types.float64:
             return vec
         if isinstance(aryty.dtype, types.Float):
@@ -74,12 +76,11 @@ class _Vec:
         return self.b.uitofp(vec, self.v4)
 
     def splat(self, x):
-        ir = self.ir
         u = self.b.insert_element(ir.Constant(self.v4, ir.Undefined), x, ir.Constant(self.i32, 0))
         return self.b.shuffle_vector(u, ir.Constant(self.v4, ir.Undefined), ir.Constant(ir.VectorType(self.i32, 4), [0] * 4))
 
     def blend(self, d, gx, fx, w00, w01, w10, w11):
-        """``sampling._tri`` lane by lane over the 8 corner vectors ``d``."""
+        """:func:`tri` lane by lane over the 8 corner vectors ``d``."""
         b = self.b
         sgx, sfx = self.splat(gx), self.splat(fx)
 
@@ -91,11 +92,10 @@ class _Vec:
         return b.fadd(acc, pair(d[6], d[7], w11))
 
     def lane(self, v, i):
-        return self.b.extract_element(v, self.ir.Constant(self.i32, i))
+        return self.b.extract_element(v, ir.Constant(self.i32, i))
 
     def with_lane3(self, v, w):
         """v with lane 3 taken from w."""
-        ir = self.ir
         return self.b.shuffle_vector(v, w, ir.Constant(ir.VectorType(self.i32, 4), [0, 1, 2, 7]))
 
     def tuple4(self, sig, v):
@@ -166,7 +166,7 @@ def _py_blend_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w
     """``blend_rows``: (c0, c1, c2, c3) float64, channels 0-3 of the rows k0..k7 of ``tab``
     [V, C >= 4] (the 8 corners' table rows, in corner order) blended with the weights."""
     rows = [np.asarray(tab[k, :4], dtype=np.float64) for k in (k0, k1, k2, k3, k4, k5, k6, k7)]
-    return tuple(float(c) for c in _tri(rows, gx, fx, w00, w01, w10, w11))
+    return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
 
 
 def _py_blend_voxels(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
@@ -174,7 +174,7 @@ def _py_blend_voxels(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
     ``data[z, y, x]`` (z in (z0, z1), y in (y0, y1), x in (x0, x1); data [nz, ny, nx, C >= 4])
     blended with the weights."""
     rows = [np.asarray(data[z, y, x, :4], dtype=np.float64) for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)]
-    return tuple(float(c) for c in _tri(rows, gx, fx, w00, w01, w10, w11))
+    return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
 
 
 def _py_blend_shaded_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
@@ -190,7 +190,7 @@ def _py_blend_shaded_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f
         c = np.where(c < a, c, a)
         c[3] = a
         corners.append(c)
-    return tuple(float(c) for c in _tri(corners, gx, fx, w00, w01, w10, w11))
+    return tuple(float(c) for c in tri(*corners, gx, fx, w00, w01, w10, w11))
 
 
 if config.DISABLE_JIT:

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from . import helper
-from .lanes import blend_rows, blend_shaded_rows, blend_voxels
+from .lanes import blend_rows, blend_shaded_rows, blend_voxels, tri
 
 FILTER_ZOH = 0
 FILTER_TRILINEAR = 1
@@ -61,13 +61,8 @@ def _row(v, vbase):
     return np.uint64(np.int64(v) - vbase)
 
 
-@helper
-def _tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, w11):
-    """Trilinear blend of the 8 corners d[z y x] (this exact order of operations is shared
-    by every sampling path, so they agree bit for bit)."""
-    return (d000 * gx + d001 * fx) * w00 + (d010 * gx + d011 * fx) * w01 + (d100 * gx + d101 * fx) * w10 + (
-        d110 * gx + d111 * fx
-    ) * w11
+#: Trilinear blend of the 8 corners d[z y x]: :func:`renderer._kernels.lanes.tri`, compiled.
+_tri = helper(tri)
 
 
 @njit(inline="always")
