@@ -251,6 +251,7 @@ def warp_composite(
             acc1 = 0.0
             acc2 = 0.0
             acc3 = 0.0
+            clear = False  # the ray's last sample was transparent (``sample``'s ``lazy``)
             if mode == MODE_MIP:
                 acc0 = -np.inf
             elif mode == MODE_MINIP:
@@ -356,10 +357,12 @@ def warp_composite(
                         rz_ = s - o_s[2]
                         b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
                                                 vtab, vbase, stab, normals, gmag, ntab, mtab,
-                                                table_mode, shade_corners, grey)
+                                                table_mode, shade_corners, grey, lut, lut_lo, lut_scale, clear)
                     if mode == MODE_OVER_PRE:
                         if b3 <= 0.0:
+                            clear = True
                             continue
+                        clear = False
                         t = 1.0 - acc3
                         acc0 += t * b0
                         acc1 += t * b1
@@ -373,7 +376,9 @@ def warp_composite(
                     elif mode == MODE_OVER_POST:
                         cr, cg, cb, a = lut_rgba(lut, lut_lo, lut_scale, b0)
                         if a <= 0.0:
+                            clear = True
                             continue
+                        clear = False
                         if shading:
                             f, spec = shade_factor(b1, b2, b3, light[0], light[1], light[2],
                                                    ka, kd, ks, shininess)

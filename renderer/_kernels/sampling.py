@@ -15,6 +15,7 @@ from numba import njit
 
 from . import helper
 from .lanes import blend_rows, blend_shaded_rows, blend_voxels, tri
+from .shading import lut_rgba
 
 FILTER_ZOH = 0
 FILTER_TRILINEAR = 1
@@ -122,7 +123,7 @@ def _tri_ch(data, c, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
 
 @njit(inline="always")
 def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gmag, ntab, mtab,
-           table_mode, shade_corners, grey):
+           table_mode, shade_corners, grey, lut, lut_lo, lut_scale, lazy):
     """Sample data[z, y, x, :] at data index (px, py, pz); returns 4 float64 channels.
 
     ``table_mode`` 0: ``ch`` (1 or 4) channels as stored; 1: the 4 premultiplied channels of
@@ -131,11 +132,20 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gmag, ntab, m
     quantised gradients (direction ``ntab[normals]``, length ``mtab[gmag]``).
 
     Trilinear samples blend the 4 channels of each corner together, in SIMD lanes
-    (:mod:`renderer._kernels.lanes`), bit for bit the scalar ``_tri`` per channel.  Shaded
-    table mode 1 blends alpha alone first and, where it is 0, reads no normal: non-negative
-    weights make the shaded colours exactly 0 too.  ``grey`` (zero-order hold in table mode
-    1, a table with r == g == b in every row): only the red channel is read and returned
-    three times.
+    (:mod:`renderer._kernels.lanes`), bit for bit the scalar ``_tri`` per channel.  ``grey``
+    (zero-order hold in table mode 1, a table with r == g == b in every row): only the red
+    channel is read and returned three times.
+
+    ``lazy`` (trilinear, shaded table mode 1 and table mode 2; the caller passes whether the
+    ray's previous sample was transparent): first find whether the sample is transparent,
+    and if so return before the work only a visible sample needs.  Table mode 1 blends
+    alpha alone and, where it is 0, reads no normal (non-negative weights make the shaded
+    colours exactly 0 too); table mode 2 looks the scalar up in the post-classification
+    table ``lut`` (``lut_lo``, ``lut_scale``: :func:`renderer._kernels.shading.lut_rgba`)
+    and, where its opacity is 0, returns no gradient (the caller skips that sample).  Either
+    way the visible samples are the same bits.  Testing first pays inside transparent
+    stretches and costs a serial dependency inside opaque ones, hence the caller's
+    per-sample choice.
     """
     nz, ny, nx = data.shape[0], data.shape[1], data.shape[2]
     if filt == FILTER_ZOH:
@@ -176,10 +186,11 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gmag, ntab, m
         k111 = _row(data[z1, y1, x1, 0], vbase)
         if not shade_corners:
             return blend_rows(vtab, k000, k001, k010, k011, k100, k101, k110, k111, gx, fx, w00, w01, w10, w11)
-        a = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
-                 vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
-        if a <= 0.0:
-            return 0.0, 0.0, 0.0, a
+        if lazy:
+            a = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
+                     vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
+            if a <= 0.0:
+                return 0.0, 0.0, 0.0, a
         n000, n001, n010, n011 = normals[z0, y0, x0], normals[z0, y0, x1], normals[z0, y1, x0], normals[z0, y1, x1]
         n100, n101, n110, n111 = normals[z1, y0, x0], normals[z1, y0, x1], normals[z1, y1, x0], normals[z1, y1, x1]
         return blend_shaded_rows(
@@ -192,6 +203,8 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gmag, ntab, m
     if ch == 1 or table_mode == 2:
         v0 = _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
         if table_mode != 2:
+            return v0, 0.0, 0.0, 0.0
+        if lazy and lut_rgba(lut, lut_lo, lut_scale, v0)[3] <= 0.0:
             return v0, 0.0, 0.0, 0.0
         ux000, uy000, uz000 = _gradient(ntab, mtab, normals, gmag, z0, y0, x0)
         ux001, uy001, uz001 = _gradient(ntab, mtab, normals, gmag, z0, y0, x1)
