@@ -162,7 +162,8 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region
     tf = resolve_tf(volume, params.tf) if sc.composite else None
     pre_table = None
     table_ms = 0.0  # the per-value table is classification: its time goes to that stage
-    if sc.composite and params.classification == "pre":
+    # exact normals shade the classified voxels: a shaded frame with them uses no table
+    if sc.composite and params.classification == "pre" and not (params.shading and params.normals == "exact"):
         clock = Clock()
         pre_table = classify_stage.value_table(volume, tf, sc.step_ratio, backend)
         table_ms = clock.elapsed()
