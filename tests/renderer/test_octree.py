@@ -38,9 +38,9 @@ def leaf(request, monkeypatch):
 def no_tiles(monkeypatch):
     """The warp without its per-tile z ranges (renderer._kernels.tiles), for the tests of
     the leaps and clips it would otherwise make redundant in their scenes."""
-    from renderer import warp
+    from tests.renderer.tiles_off import without_tiles
 
-    monkeypatch.setattr(warp, "tile_ranges", lambda *a, **k: (warp._NO_TILES, warp._NO_TILES))
+    without_tiles(monkeypatch)
 
 
 def _fresh(vol):

@@ -16,12 +16,9 @@ from renderer.transfer import ramp
 from renderer.view import View, make_geometry
 from renderer.volume import Volume
 from server.volumes import builtin_head
+from tests.renderer.tiles_off import without_tiles
 
 VIEWS = [(0, 0, 0), (30, -20, 75), (90, 0, 0), (12, 171, -33), (45, 45, 45)]
-
-
-def _no_tiles(monkeypatch):
-    monkeypatch.setattr(warp, "tile_ranges", lambda *a, **k: (warp._NO_TILES, warp._NO_TILES))
 
 
 def _tree(rng, nb, leaf, p_busy):
@@ -138,7 +135,7 @@ def test_tiles_change_no_image(monkeypatch, kw):
             p = RenderParams(*view, octree="on", **base, **kw)
             on = render(vol, p)
             with monkeypatch.context() as m:
-                _no_tiles(m)
+                without_tiles(m)
                 off = render(vol, p)
             assert np.array_equal(on.image, off.image), (name, view)
             assert on.samples == off.samples and on.visited <= off.visited, (name, view)
@@ -156,7 +153,7 @@ def test_bricked_frames_with_tiles_are_the_frames_without(monkeypatch):
             p = RenderParams(*view, tf="mri_head", ert=ert, octree="on")
             split = bricks.render_bricked(head, p, 8)
             with monkeypatch.context() as m:
-                _no_tiles(m)
+                without_tiles(m)
                 plain = bricks.render_bricked(head, p, 8)
             assert np.array_equal(split.image, plain.image), (view, ert)
             if ert == 1.0:
