@@ -1,5 +1,5 @@
-"""web.api.deps.query_model against FastAPI's own query-model path: the same OpenAPI
-parameters and the same answers (values, defaults, 422 bodies) for the same query strings."""
+"""web.api.deps.QueryOf (and QueryModelRoute's OpenAPI) against FastAPI's own query-model
+path: the same OpenAPI parameters and the same answers (values, defaults, 422 bodies) for the same query strings."""
 
 from typing import Annotated
 
@@ -8,7 +8,7 @@ from fastapi import FastAPI, Query
 from fastapi.testclient import TestClient
 
 from web import errors
-from web.api.deps import query_model, query_openapi
+from web.api.deps import QueryModelRoute, QueryOf
 from web.api.routes.turntable import TurntableQuery
 from web.models import RenderRequest, SceneQuery
 
@@ -25,8 +25,10 @@ def _apps(model):
     async def q_native(q: Annotated[model, Query()]):
         return q.model_dump()
 
-    @ours.get("/q", openapi_extra=query_openapi(model))
-    async def q_ours(q: Annotated[model, query_model(model)]):
+    ours.router.route_class = QueryModelRoute
+
+    @ours.get("/q")
+    async def q_ours(q: QueryOf(model)):
         return q.model_dump()
 
     return native, ours

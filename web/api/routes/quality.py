@@ -13,22 +13,19 @@ premultiplied RGBA against the trilinear / post / sampling-2 reference, 0..1);
 
 from __future__ import annotations
 
-from typing import Annotated
-
 from fastapi import APIRouter
 
-from web.api.deps import ClientDep, query_model, query_openapi
+from web.api.deps import ClientDep, QueryModelRoute, QueryOf
 from web.errors import field_error, unprocessable
 from web.models import SceneQuery
 
-router = APIRouter(tags=["quality"])
+router = APIRouter(tags=["quality"], route_class=QueryModelRoute)
 
 
 @router.get("/quality/{volume}", summary="Calibration table of a volume for a scene (quality=auto chooses from it)",
             responses={404: {"description": "unknown volume"}, 422: {"description": "a scene parameter is invalid"},
-                       503: {"description": "render server unreachable or busy"}},
-            openapi_extra=query_openapi(SceneQuery))
-async def quality_table(volume: str, q: Annotated[SceneQuery, query_model(SceneQuery)], client: ClientDep):
+                       503: {"description": "render server unreachable or busy"}})
+async def quality_table(volume: str, q: QueryOf(SceneQuery), client: ClientDep):
     cross = q.cross_field_errors("query")
     if cross:
         return unprocessable([field_error(f, msg, where="query") for f, msg in cross])

@@ -25,18 +25,17 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from typing import Annotated
 
 from fastapi import APIRouter, Request, Response
 
 from renderer.image import media_type
 from server.scene import header_value
-from web.api.deps import ClientDep, SettingsDep, query_model, query_openapi
+from web.api.deps import ClientDep, SettingsDep, QueryModelRoute, QueryOf
 from web.errors import field_error, unprocessable
 from web.models import RenderBody, RenderRequest
 from web.observability import note_render
 
-router = APIRouter(tags=["render"])
+router = APIRouter(tags=["render"], route_class=QueryModelRoute)
 
 IMAGE_RESPONSES = {
     200: {"content": {"image/png": {}, "image/gif": {}}, "description": "the rendered image"},
@@ -109,9 +108,8 @@ async def render_response(request: Request, q: RenderRequest | RenderBody, clien
     return Response(content=m.payload, media_type=media_type(q.format), headers=headers)
 
 
-@router.get("/render", responses=IMAGE_RESPONSES, response_class=Response, summary="Render (query parameters)",
-            openapi_extra=query_openapi(RenderRequest))
-async def render_get(request: Request, q: Annotated[RenderRequest, query_model(RenderRequest)], client: ClientDep,
+@router.get("/render", responses=IMAGE_RESPONSES, response_class=Response, summary="Render (query parameters)")
+async def render_get(request: Request, q: QueryOf(RenderRequest), client: ClientDep,
                      settings: SettingsDep):
     return await render_response(request, q, client, settings, "query")
 

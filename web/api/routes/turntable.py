@@ -29,13 +29,13 @@ from fastapi.responses import JSONResponse
 from PIL import Image
 from pydantic import Field, create_model
 
-from web.api.deps import ClientDep, SettingsDep, query_model, query_openapi
+from web.api.deps import ClientDep, SettingsDep, QueryModelRoute, QueryOf
 from web.api.routes.render import render_header, until_disconnected
 from web.client import RenderServerBusy
 from web.errors import unprocessable
 from web.models import ROUTE_RANGES, RenderRequest
 
-router = APIRouter(tags=["turntable"])
+router = APIRouter(tags=["turntable"], route_class=QueryModelRoute)
 
 MAX_FRAMES = 120
 BUSY_RETRIES = 20
@@ -127,9 +127,8 @@ def assemble_gif(pngs: list[bytes], duration_ms: int) -> bytes:
             responses={200: {"content": {"image/gif": {}}, "description": "the animated GIF"},
                        404: {"description": "unknown volume"}, 409: {"description": "the job id is running"},
                        422: {"description": "a parameter is invalid"}, 503: {"description": "render server busy"},
-                       504: {"description": "a frame took longer than the render server's limit"}},
-            openapi_extra=query_openapi(TurntableQuery))
-async def turntable(request: Request, q: Annotated[TurntableQuery, query_model(TurntableQuery)], client: ClientDep,
+                       504: {"description": "a frame took longer than the render server's limit"}})
+async def turntable(request: Request, q: QueryOf(TurntableQuery), client: ClientDep,
                     settings: SettingsDep):
     header, errors = render_header(q, settings, "query")
     if errors:
