@@ -4,16 +4,20 @@ bytes, or .npy.
 Renders are premultiplied RGBA; shown over black their RGB is the picture.  Grey renders
 (every pixel r == g == b) become 8-bit greyscale, and their GIF uses an exact 256-grey
 palette, so no grey level is lost; colour GIFs use Pillow's adaptive (median cut) palette.
-PNG is lossless either way; it is written by imagecodecs (libpng) with zlib's fastest level,
-its run-length strategy and the "sub" row filter (what OpenCV's fast PNG settings are):
-Pillow's encoder tries every row filter per row, which made it the larger half of the
-service's time besides the render (docs/performance.md, sixth round).
+PNG is lossless either way.  Colour pictures are written by fpng (one fixed row filter and
+its own fast deflate, about a tenth of libpng's time at zlib's fastest level; it writes 3 or
+4 channels only); grey ones by imagecodecs (libpng) with zlib's fastest level, its
+run-length strategy and the "sub" row filter, which keeps them one channel (a third of the
+bytes fpng would write for them as RGB, in about the same time).  Pillow's own encoder
+tries every row filter per row, which made it the larger half of the service's time
+besides the render (docs/performance.md, sixth and twelfth rounds).
 """
 
 from __future__ import annotations
 
 import io
 
+import fpng
 import imagecodecs
 import numpy as np
 from PIL import Image
@@ -59,9 +63,17 @@ def encode(rgba: np.ndarray, fmt: str = "png", size: int | None = None, grey: bo
         return buf.getvalue()
     img = to_pil(rgba, size, grey)
     if fmt == "png":
+        if img.mode == "RGB":
+            return fpng.from_ndarray(np.asarray(img))
+        a = np.asarray(img)
         png = imagecodecs.PNG
-        return imagecodecs.png_encode(np.asarray(img), level=png.COMPRESSION.SPEED, strategy=png.STRATEGY.RLE,
-                                      filter=png.FILTER.SUB)
+        # imagecodecs sizes its output from the pixels alone; a picture one or two pixels
+        # wide has as many filter bytes as pixels, and noise does not deflate, so it
+        # overflowed ("output stream too small").  The rows with their filter bytes, plus
+        # the stored blocks' and chunks' overhead, bound any deflate output.
+        raw = a.shape[0] * (a.shape[1] + 1)
+        return imagecodecs.png_encode(a, level=png.COMPRESSION.SPEED, strategy=png.STRATEGY.RLE,
+                                      filter=png.FILTER.SUB, out=raw + raw // 256 + 1024)
     buf = io.BytesIO()
     if img.mode == "L":
         p = Image.frombytes("P", img.size, img.tobytes())

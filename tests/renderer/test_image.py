@@ -46,3 +46,18 @@ def test_bad_format_and_size_are_refused(rgba):
         image.encode(rgba, "png", 8)
     with pytest.raises(ValueError, match="size applies to png and gif only"):
         image.encode(rgba, "npy", 64)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 301), (301, 1), (257, 3), (96, 1024)])
+@pytest.mark.parametrize("grey", [False, True])
+def test_png_of_any_shape_decodes_exactly(shape, grey):
+    """Colour and grey pictures go through different PNG writers: both must hold odd,
+    one-pixel-wide and wide pictures exactly (Pillow's decoder is the judge)."""
+    rng = np.random.default_rng(shape[0] * 7919 + shape[1])
+    rgba = rng.random((*shape, 4)).astype(np.float32)
+    rgba[:, : shape[1] // 2] = np.round(rgba[:, : shape[1] // 2] * 4) / 4  # runs and repeats
+    if grey:
+        rgba[..., 1] = rgba[..., 2] = rgba[..., 0]
+    want = image.to_uint8(rgba, grey)
+    got = np.asarray(Image.open(io.BytesIO(image.encode(rgba, "png", None, grey))))
+    assert got.shape == want.shape and np.array_equal(got, want)
