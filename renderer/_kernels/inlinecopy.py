@@ -19,6 +19,11 @@ scopes compare equal and uses the first); now they are one object.  Same IR out
 :func:`install` puts it in place of numba's only if numba's source of the method is the one
 it was derived from (``NUMBA_SOURCE``, by digest); with any other numba nothing is replaced.
 
+Upstream: numba issue #8989 ("Spurious deep copies in inlining", open) reports the same
+copies in the same method; numba PR #9245 (merged in 2023, so in 0.68) made each variable's
+copy cheaper (it no longer copies the source location) but kept one copy of the scope per
+block.
+
 Derived from numba's ``numba/core/inline_closurecall.py`` (numba 0.68.1), Copyright (c) 2012,
 Anaconda, Inc. and others, under the BSD 2-Clause license.
 """
