@@ -63,9 +63,9 @@ def encode(rgba: np.ndarray, fmt: str = "png", size: int | None = None, grey: bo
         return buf.getvalue()
     img = to_pil(rgba, size, grey)
     if fmt == "png":
-        if img.mode == "RGB":
-            return fpng.from_ndarray(np.asarray(img))
         a = np.asarray(img)
+        if img.mode == "RGB":
+            return fpng.from_ndarray(a)
         png = imagecodecs.PNG
         # imagecodecs sizes its output from the pixels alone; a picture one or two pixels
         # wide has as many filter bytes as pixels, and noise does not deflate, so it
