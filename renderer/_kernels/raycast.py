@@ -396,23 +396,24 @@ def warp_composite(
                             n_owned -= last - s
                             break
                     elif mode == MODE_MIP:
+                        acc1 += 1.0
                         if b0 > acc0:
                             acc0 = b0
                             z_arg = s
-                        acc1 += 1.0
-                        if use_tree and pyr_max[(bzl * nby + byl) * nbx + bxl] <= acc0:
-                            n_visit -= last - s
-                            n_owned -= last - s
-                            break  # nothing later in this leaf can raise the maximum
+                            # a run starts only below the leaf's maximum, so only a rise can reach it
+                            if use_tree and pyr_max[(bzl * nby + byl) * nbx + bxl] <= acc0:
+                                n_visit -= last - s
+                                n_owned -= last - s
+                                break  # nothing later in this leaf can raise the maximum
                     elif mode == MODE_MINIP:
+                        acc1 += 1.0
                         if b0 < acc0:
                             acc0 = b0
                             z_arg = s
-                        acc1 += 1.0
-                        if use_tree and pyr_min[(bzl * nby + byl) * nbx + bxl] >= acc0:
-                            n_visit -= last - s
-                            n_owned -= last - s
-                            break
+                            if use_tree and pyr_min[(bzl * nby + byl) * nbx + bxl] >= acc0:
+                                n_visit -= last - s
+                                n_owned -= last - s
+                                break
                     else:
                         acc0 += b0
                         acc1 += 1.0
