@@ -24,7 +24,9 @@ classified per corner, the largest table alpha over the integer values in the le
 
 The scalar statistics are TF-independent and cached per volume region; the flags are
 cached per (region, transfer function, step, threshold); the build time is its own stage in
-the render record.
+the render record.  Everything the warp reads besides the flags and the per-leaf values
+follows from the flags alone, so a new TF whose flags come out as the region's previous
+tree's shares that tree's structure (:meth:`Octree.relabelled`).
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ class Octree:
     leaf_size: int
     threshold: float
     build_ms: float = 0.0
+    reused: bool = False  # the structure is an earlier tree's (:meth:`relabelled`)
     pyr_off: np.ndarray = None  # type: ignore[assignment]  # filled by __post_init__
     pyr_dims: np.ndarray = None  # type: ignore[assignment]
     pyr_min: np.ndarray = None  # type: ignore[assignment]
@@ -116,6 +119,23 @@ class Octree:
         if self.leaf_dist is None:
             self.leaf_dist = _empty_distance(empty) if self.distances else np.zeros(empty.shape, np.int8)
         self.leaf_box = _busy_box(~empty)
+
+    def relabelled(self, hconst, leaf_min, leaf_max, leaf_alpha_max, threshold: float) -> "Octree":
+        """These leaves with another TF's per-leaf values (arrays shaped as the fields of those
+        names) and the same flags.  Everything else (the pyramid, ``leaf_node``, ``leaf_dist``,
+        ``leaf_box``, the shell, the empty fraction, the shortcut-free twin's structure) is a
+        function of the flags alone, so it is shared instead of rebuilt: a TF edit that keeps
+        every leaf's flag (one that keeps which values are transparent, e.g. a colour or
+        opacity change above zero) costs the flags and no structure."""
+        t = replace(self, hconst=hconst, leaf_min=leaf_min, leaf_max=leaf_max, leaf_alpha_max=leaf_alpha_max,
+                    threshold=threshold, build_ms=0.0, reused=True)
+        for name in ("shell", "empty_fraction"):
+            if name in self.__dict__:
+                t.__dict__[name] = self.__dict__[name]
+        plain = self.__dict__.get("_plain")
+        if plain is not None:
+            t.__dict__["_plain"] = plain.relabelled(hconst, leaf_min, leaf_max, leaf_alpha_max, threshold)
+        return t
 
     @property
     def leaf_shift(self) -> int:
@@ -197,10 +217,12 @@ def leaf_stats(data4: np.ndarray, backend: str = "numba", leaf: int = LEAF) -> t
 
 
 def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, lut_scale=1.0,
-          backend: str = "numba", vtab=None, vbase: int = 0, stats=None) -> Octree:
+          backend: str = "numba", vtab=None, vbase: int = 0, stats=None, like: Octree | None = None) -> Octree:
     """Leaf flags over ``data4`` [nz, ny, nx, C]: classified RGBA (``pre``, C = 4), integer
     scalars classified per corner through ``vtab`` (``pre``, C = 1), or scalar [+ gradient]
-    (post-classification, through ``lut``).  ``stats``: :func:`leaf_stats` of ``data4``."""
+    (post-classification, through ``lut``).  ``stats``: :func:`leaf_stats` of ``data4``.
+    ``like``: an earlier tree (of another TF) whose structure is reused if the new flags are
+    its flags (:meth:`Octree.relabelled`)."""
     if not 0.0 <= threshold <= 255.0:
         raise ValueError(f"octree_threshold must be in [0, 255], got {threshold!r}")
     leaf = leaf_size(data4.shape[:3])
@@ -218,7 +240,7 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
         (octree_kernel if backend == "numba" else octree_ref).table_leaves(
             mins, maxs, vtab, int(vbase), octree_ref.range_max_table(vtab[:, 3]), octree_ref.log2_table(vtab.shape[0]),
             limit, flag, amax, hconst)
-        return _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend)
+        return _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend, like)
     else:
         k = lut.shape[0]
         i0 = np.clip(np.floor((mins[..., 0] - lut_lo) * lut_scale), 0, k - 1).astype(np.int64)
@@ -227,14 +249,18 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
         homog = (mins == maxs).all(axis=-1)
         hconst = np.zeros(mins.shape[:3] + (4,), dtype=np.float32)
         hconst[..., :ch] = mins
-    return _tree(octree_ref.leaf_flags(amax, limit, homog), hconst, mins, maxs, amax, leaf, threshold, backend)
+    return _tree(octree_ref.leaf_flags(amax, limit, homog), hconst, mins, maxs, amax, leaf, threshold, backend, like)
 
 
-def _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend) -> Octree:
+def _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend, like=None) -> Octree:
     """A composite tree: no scalar ranges per node; the distance leaps paid on the large
-    volumes' leaves (edge 8) and not on the small ones' (docs/performance.md, seventh round)."""
-    return Octree(flag, hconst, mins[..., 0].copy(), maxs[..., 0].copy(), amax, leaf, float(threshold), ranges=False,
-                  distances=leaf == LEAF, backend=backend)
+    volumes' leaves (edge 8) and not on the small ones' (docs/performance.md, seventh round).
+    With ``like`` of the same leaves, distances, backend and flags: ``like`` relabelled."""
+    lo, hi, distances = mins[..., 0].copy(), maxs[..., 0].copy(), leaf == LEAF
+    if (like is not None and not like.ranges and like.leaf_size == leaf and like.distances == distances
+            and like.backend == backend and like.flag.shape == flag.shape and np.array_equal(like.flag, flag)):
+        return like.relabelled(hconst, lo, hi, amax, float(threshold))
+    return Octree(flag, hconst, lo, hi, amax, leaf, float(threshold), ranges=False, distances=distances, backend=backend)
 
 
 def _check_leaves(mins: np.ndarray, shape_zyx, leaf: int) -> None:

@@ -286,19 +286,24 @@ def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats):
     p = sc.params
     if p.octree == "off":
         return None, Stage("octree", "skipped", 0.0, "octree off")
+    last = ("octree-last", key[0], sc.rkey, sc.backend)  # this region's latest tree of the kind: its structure
     key = ("octree", p.octree_threshold) + key
     clock = Clock()
     tree = sc.volume.cache.get(key)
     status = "cached"
     if tree is None:
         tree = octree_stage.build(src, p.octree_threshold, p.classification == "pre", classes.lut, classes.lut_lo,
-                                  classes.lut_scale, sc.backend, vtab=classes.vtab, vbase=classes.vbase, stats=stats)
+                                  classes.lut_scale, sc.backend, vtab=classes.vtab, vbase=classes.vbase, stats=stats,
+                                  like=sc.volume.cache.get(last))
         tree.build_ms = clock.elapsed()
         sc.volume.cache.put(key, tree)
+        sc.volume.cache.put(last, tree)
         status = "ran"
     ms = clock.elapsed()
     frac = tree.empty_fraction
-    detail = f"threshold {p.octree_threshold:g}/255, {100 * frac:.0f}% of leaves empty, built in {tree.build_ms:.1f} ms"
+    how = " (the structure of the previous TF's tree: same flags)" if tree.reused else ""
+    detail = (f"threshold {p.octree_threshold:g}/255, {100 * frac:.0f}% of leaves empty, "
+              f"built in {tree.build_ms:.1f} ms{how}")
     if p.octree == "auto" and frac < octree_stage.MIN_EMPTY_FRACTION:
         return None, Stage("octree", "skipped", ms, f"cannot pay: {detail}")
     return tree, Stage("octree", status, ms, f"used: {detail}")

@@ -8,10 +8,10 @@ import pytest
 
 from renderer import octree
 from renderer._kernels import octree as okern, octree_ref
-from renderer.params import RenderParams
+from renderer.params import RenderParams, resolve_tf
 from renderer.phantoms import shepp_logan, sphere
 from renderer.pipeline import render
-from renderer.transfer import ramp
+from renderer.transfer import TransferFunction, ramp
 from renderer.volume import Volume
 from server.volumes import builtin_head
 
@@ -94,6 +94,64 @@ def test_octree_cached_per_tf_and_rebuilt_on_change():
     assert render(vol, p.with_(rx=70)).stage("octree").status == "cached"
     assert render(vol, p.with_(tf="mri_head")).stage("octree").status == "ran"
     assert "built in" in render(vol, p).stage("octree").why
+
+
+_STRUCTURE = ("flag", "pyr_off", "pyr_dims", "leaf_node", "leaf_dist", "leaf_box", "shell")
+_VALUES = ("hconst", "leaf_min", "leaf_max", "leaf_alpha_max")
+
+
+def _same_tree(a, b):
+    for name in _STRUCTURE + _VALUES:
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert a.empty_fraction == b.empty_fraction and a.threshold == b.threshold
+
+
+@pytest.mark.parametrize("leaf", [octree.SMALL_LEAF, octree.LEAF], indirect=True, ids=lambda e: f"leaf{e}")
+def test_a_tf_edit_that_keeps_the_flags_reuses_the_structure(rng, leaf):
+    """A tree built ``like`` one of another TF: where the flags come out the same it shares
+    that tree's structure, else it is built anew; either way every field is what a build
+    from nothing gives (its shortcut-free twin too)."""
+    data = rng.integers(0, 30, (27, 34, 21)).astype(np.uint8)  # transparent values ...
+    data[10:, 12:, 8:] = rng.integers(30, 200, (17, 22, 13))  # ... around a block of visible ones
+    data[:9, :9, :9] = 150  # homogeneous leaves
+    data4 = data[..., None]
+    vtab = rng.random((200, 4))
+    vtab[:30, 3] = 0.0
+    vtab[150, 3] = 0.5
+    stats = octree.leaf_stats(data4, leaf=leaf)
+    first = octree.build(data4, 0.0, True, vtab=vtab, vbase=0, stats=stats)
+    octree.without_shortcut(first)  # the shaded frames' twin exists on the earlier tree
+    assert first.empty_fraction > 0 and (first.flag == octree.LEAF_HOMOGENEOUS).any()
+    edit = vtab.copy()
+    edit[:, :3] = rng.random((200, 3))  # new colours ...
+    edit[:, 3] *= 0.5  # ... and opacities: the same values stay transparent
+    reveal = edit.copy()
+    reveal[vtab[:, 3] == 0.0, 3] = 0.25  # every transparent value made visible
+    for tab, shared in ((edit, True), (reveal, False)):
+        got = octree.build(data4, 0.0, True, vtab=tab, vbase=0, stats=stats, like=first)
+        want = octree.build(data4, 0.0, True, vtab=tab, vbase=0, stats=stats)
+        assert (got.leaf_node is first.leaf_node) == shared == got.reused
+        _same_tree(got, want)
+        _same_tree(octree.without_shortcut(got), octree.without_shortcut(want))
+        assert not np.array_equal(got.hconst, first.hconst)
+
+
+@pytest.mark.parametrize("scene", ["head", "phantom"])
+def test_a_tf_edit_that_keeps_the_flags_renders_as_a_fresh_volume(head, scene):
+    """Through the pipeline: the edited TF's frame after a frame of the first TF (a tree
+    reused) is the same image as on a volume that never saw the first TF.  The uint8
+    phantom has homogeneous leaves, whose constants the edit changes."""
+    vol0 = head if scene == "head" else Volume(np.rint(255 * shepp_logan(48)).astype(np.uint8))
+    base = resolve_tf(vol0, "mri_head") if scene == "head" else ramp(12.75, 255.0, 0.4, 0.0, 255.0)
+    edit = TransferFunction(tuple((v, g, r, b, 0.7 * a) for v, r, g, b, a in base.points), name="edited")
+    for shading in (False, True):
+        p = RenderParams(90, 20, 0, tf=base, octree="on", shading=shading)
+        vol = _fresh(vol0)
+        render(vol, p)
+        got = render(vol, p.with_(tf=edit))
+        want = render(_fresh(vol0), p.with_(tf=edit))
+        assert got.stage("octree").status == "ran" and "previous TF" in got.stage("octree").why
+        assert np.array_equal(got.image, want.image)
 
 
 def test_dense_tf_turns_the_octree_off_in_auto_mode():
