@@ -106,7 +106,6 @@ def _same_tree(a, b):
     assert a.empty_fraction == b.empty_fraction and a.threshold == b.threshold
 
 
-@pytest.mark.parametrize("leaf", [octree.SMALL_LEAF, octree.LEAF], indirect=True, ids=lambda e: f"leaf{e}")
 def test_a_tf_edit_that_keeps_the_flags_reuses_the_structure(rng, leaf):
     """A tree built ``like`` one of another TF: where the flags come out the same it shares
     that tree's structure, else it is built anew; either way every field is what a build
