@@ -255,12 +255,14 @@ def build(data4: np.ndarray, threshold: float, pre: bool, lut=None, lut_lo=0.0, 
 def _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend, like=None) -> Octree:
     """A composite tree: no scalar ranges per node; the distance leaps paid on the large
     volumes' leaves (edge 8) and not on the small ones' (docs/performance.md, seventh round).
-    With ``like`` of the same leaves, distances, backend and flags: ``like`` relabelled."""
-    lo, hi, distances = mins[..., 0].copy(), maxs[..., 0].copy(), leaf == LEAF
-    if (like is not None and not like.ranges and like.leaf_size == leaf and like.distances == distances
-            and like.backend == backend and like.flag.shape == flag.shape and np.array_equal(like.flag, flag)):
+    With ``like`` (a composite tree) of the same leaf edge (so the same distances), backend
+    and flags (``np.array_equal``: also the same grid): ``like`` relabelled."""
+    lo, hi = mins[..., 0].copy(), maxs[..., 0].copy()
+    if (like is not None and not like.ranges and like.leaf_size == leaf and like.backend == backend
+            and np.array_equal(like.flag, flag)):
         return like.relabelled(hconst, lo, hi, amax, float(threshold))
-    return Octree(flag, hconst, lo, hi, amax, leaf, float(threshold), ranges=False, distances=distances, backend=backend)
+    return Octree(flag, hconst, lo, hi, amax, leaf, float(threshold), ranges=False, distances=leaf == LEAF,
+                  backend=backend)
 
 
 def _check_leaves(mins: np.ndarray, shape_zyx, leaf: int) -> None:
