@@ -143,7 +143,7 @@ def warp_composite(
             t.leaf_box, TILE_SHIFT, tile_lo, tile_hi, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts,
         )
-        threads.run(backend, raycast.warp_composite, raycast_ref.warp_composite, args)
+        threads.run(backend, raycast.kernel_for(mode), raycast_ref.warp_composite, args)
     return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))
 
 

@@ -46,13 +46,16 @@ Data and modes (``MODE_*``); the accumulator channels of ``out[row, col, :]``:
 ``zfirst[row, col]`` is the first owned screen z of the ray (ZNONE if none), used to merge
 partial images in depth order.
 
-The plain-numpy twin is :mod:`renderer._kernels.raycast_ref` (one z-slice at a time, no
-clipping, no skipping); the tests hold the two to 1e-6.
+Two kernels come from the one source: ``warp_composite`` for the over modes and
+``warp_project`` for MIP, MinIP and average (:func:`kernel_for`), each compiled without
+the other's code.  The plain-numpy twin is :mod:`renderer._kernels.raycast_ref` (one
+z-slice at a time, no clipping, no skipping); the tests hold the two to 1e-6.
 """
 
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 from numba import njit
@@ -69,6 +72,11 @@ MODE_MINIP = 3
 MODE_AVERAGE = 4
 
 ZNONE = np.int32(2**31 - 1)
+
+#: Compile-time constant of the kernel body below: ``warp_composite`` is compiled with it
+#: False (the over modes), ``warp_project`` with it True (MIP, MinIP, average); see
+#: :func:`kernel_for`.
+PROJECTION = False
 
 #: Leaf flags of ``leaf_flag`` (uint8 [nbz, nby, nbx]).
 LEAF_SAMPLE = 0
@@ -138,7 +146,8 @@ def warp_composite(
     ns_z : int
         Screen depth: rays run over sz in [0, ns_z).
     filt, mode : int
-        ``FILTER_*`` and ``MODE_*``.
+        ``FILTER_*`` and ``MODE_*``: an over mode for ``warp_composite``, a projection for
+        ``warp_project`` (:func:`kernel_for`); any other raises ValueError.
     lut, lut_lo, lut_scale : float64 [K, 4], float, float
         Post-classification table (value v at index (v - lut_lo) * lut_scale).
     vtab, vbase : float64 [V, 4], int
@@ -197,6 +206,8 @@ def warp_composite(
         Which rows this call renders: ``r % nparts == part``.  Every other row of ``out``,
         ``zfirst`` and ``counts`` is left as it is.
     """
+    if PROJECTION != (mode == MODE_MIP or mode == MODE_MINIP or mode == MODE_AVERAGE):
+        raise ValueError("mode is not one this kernel renders: see raycast.kernel_for")
     rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
     nzd, nyd, nxd = data.shape[0], data.shape[1], data.shape[2]
@@ -204,12 +215,14 @@ def warp_composite(
     ay, by, fy = table[1, 3], table[1, 4], table[1, 2] != 0.0
     az, bz, fz = table[2, 3], table[2, 4], table[2, 2] != 0.0
     table_mode = 0
-    if mode == MODE_OVER_PRE and ch == 1:
+    if PROJECTION:
+        shading = False
+    elif mode == MODE_OVER_PRE and ch == 1:
         table_mode = 1
     elif mode == MODE_OVER_POST and shading and ntab.shape[0] > 0:
         table_mode = 2
     shade_corners = table_mode == 1 and shading
-    composite = mode == MODE_OVER_PRE or mode == MODE_OVER_POST
+    composite = not PROJECTION
     lo0, lo1, lo2 = lo[0] - o[0], lo[1] - o[1], lo[2] - o[2]  # owned box about the origin
     hi0, hi1, hi2 = hi[0] - o[0], hi[1] - o[1], hi[2] - o[2]
     dpx, dpy, dpz = inv_affine[0, 2], inv_affine[1, 2], inv_affine[2, 2]
@@ -220,7 +233,7 @@ def warp_composite(
     zmax = ns_z - 1.0
     box_clip = use_tree and composite and not leaf_bounds(leaf_box, bsize, nbx, nby, nbz)[6]
     tile_clip = use_tree and composite and tile_lo.shape[0] > 0
-    seed = use_tree and (mode == MODE_MIP or mode == MODE_MINIP)
+    seed = PROJECTION and use_tree and (mode == MODE_MIP or mode == MODE_MINIP)
     # Rows are dealt out round-robin, so that every part gets rows from the whole window
     # (the middle rows cost the most).
     for r in range(part, rows, nparts):
@@ -358,7 +371,7 @@ def warp_composite(
                         b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
                                                 vtab, vbase, stab, normals, gmag, ntab, mtab,
                                                 table_mode, shade_corners, grey, lut, lut_lo, lut_scale, clear)
-                    if mode == MODE_OVER_PRE:
+                    if mode == MODE_OVER_PRE and not PROJECTION:
                         if b3 <= 0.0:
                             clear = True
                             continue
@@ -373,7 +386,7 @@ def warp_composite(
                             n_visit -= last - s
                             n_owned -= last - s
                             break
-                    elif mode == MODE_OVER_POST:
+                    elif mode == MODE_OVER_POST and not PROJECTION:
                         cr, cg, cb, a = lut_rgba(lut, lut_lo, lut_scale, b0)
                         if a <= 0.0:
                             clear = True
@@ -395,7 +408,7 @@ def warp_composite(
                             n_visit -= last - s
                             n_owned -= last - s
                             break
-                    elif mode == MODE_MIP:
+                    elif mode == MODE_MIP and PROJECTION:
                         acc1 += 1.0
                         if b0 > acc0:
                             acc0 = b0
@@ -405,7 +418,7 @@ def warp_composite(
                                 n_visit -= last - s
                                 n_owned -= last - s
                                 break  # nothing later in this leaf can raise the maximum
-                    elif mode == MODE_MINIP:
+                    elif mode == MODE_MINIP and PROJECTION:
                         acc1 += 1.0
                         if b0 < acc0:
                             acc0 = b0
@@ -414,7 +427,7 @@ def warp_composite(
                                 n_visit -= last - s
                                 n_owned -= last - s
                                 break
-                    else:
+                    elif PROJECTION:
                         acc0 += b0
                         acc1 += 1.0
                 sz = last + 1
@@ -433,4 +446,33 @@ def warp_composite(
         counts[r, 2] += n_leap
 
 
-follow_sources(warp_composite)
+def _compiled_with(kernel, name, **constants):
+    """``kernel``'s Python source compiled again as ``name``, with module globals replaced by
+    ``constants`` (numba freezes a global's value into the machine code, so LLVM drops every
+    branch the constants decide).  Its own name gives it its own on-disk cache index."""
+    fn = getattr(kernel, "py_func", kernel)
+    env = dict(fn.__globals__)
+    env.update(constants)
+    twin = types.FunctionType(fn.__code__, env, name, fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = name
+    twin.__doc__ = fn.__doc__
+    twin.__kwdefaults__ = fn.__kwdefaults__
+    return threaded(twin)
+
+
+#: The projection modes' kernel: ``warp_composite`` without the over modes' code (their
+#: classification tables, shading, early termination, screen tiles), so that the MIP
+#: frame's loop holds only its own work; the price is one more kernel to compile
+#: (docs/performance.md, fourteenth round, has both).
+warp_project = _compiled_with(warp_composite, "warp_project", PROJECTION=True)
+
+PROJECTION_MODES = (MODE_MIP, MODE_MINIP, MODE_AVERAGE)
+
+
+def kernel_for(mode):
+    """The compiled kernel that renders ``mode`` (``MODE_*``): ``warp_project`` for MIP,
+    MinIP and average, ``warp_composite`` for the over modes; the same arguments either way."""
+    return warp_project if mode in PROJECTION_MODES else warp_composite
+
+
+follow_sources(warp_composite, warp_project)
