@@ -63,7 +63,7 @@ from numba import njit
 from . import follow_sources, helper, threaded
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
-from .walk import box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of
+from .walk import RUN_EPS, box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of, march
 
 MODE_OVER_PRE = 0
 MODE_OVER_POST = 1
@@ -83,7 +83,6 @@ LEAF_SAMPLE = 0
 LEAF_EMPTY = 1
 LEAF_HOMOGENEOUS = 2
 
-_RUN_EPS = 1e-7  # a run ends this far (in screen steps) before the ray leaves its leaf
 
 
 @njit(inline="always")
@@ -337,9 +336,14 @@ def warp_composite(
                             tc = min(tc, cube_exit(pz0, idpz, bzl, d, bsize, nbz))
                             if tc > t:
                                 t = tc
+                    if seed and lev == 0 and not seeding:
+                        # a MIP / MinIP ray that leaps one leaf: on through the next leaves
+                        # as long as they cannot change its extreme either
+                        t = march(px0, py0, pz0, idpx, idpy, idpz, bxl, byl, bzl, bsize, nbx, nby, nbz,
+                                  pyr_min, pyr_max, acc0, mode == MODE_MIP, z_end + 1.0 - o_s[2])
                     t += o_s[2]
-                    if t - _RUN_EPS < z_end + 1.0:
-                        last = int(math.ceil(t - _RUN_EPS)) - 1
+                    if t - RUN_EPS < z_end + 1.0:
+                        last = int(math.ceil(t - RUN_EPS)) - 1
                         if last < sz:
                             last = sz
                     if seeding:

@@ -16,6 +16,10 @@ import numpy as np
 
 from . import helper
 
+#: A run ends this far (in screen steps) before the ray leaves its leaf or node, so that a
+#: sample on a face is tested on its own (``raycast``, :func:`march`).
+RUN_EPS = 1e-7
+
 
 @helper
 def leaf_of(p, n, shift, nb):
@@ -60,6 +64,59 @@ def cube_exit(p0, idp, b, d, bsize, nb):
             return np.inf
         return ((b + 1 - d) * bsize - p0) * idp
     return np.inf
+
+
+@helper
+def _leapable(pyr_min, pyr_max, k, acc, mip):
+    """Whether leaf ``k`` (level 0 of the pyramid) cannot change the ray's running maximum
+    (``mip``) or minimum ``acc``."""
+    if mip:
+        return pyr_max[k] <= acc
+    return pyr_min[k] >= acc
+
+
+@helper
+def march(px0, py0, pz0, idpx, idpy, idpz, bx, by, bz, bsize, nbx, nby, nbz, pyr_min, pyr_max, acc, mip, tlim):
+    """Ray parameter where a MIP (``mip``) or MinIP ray that leaps leaf (bx, by, bz) stops
+    leaping: it steps from leaf to neighbouring leaf through the face it leaves each one by
+    (a 3-D DDA over the leaves, each exit as :func:`exit_t` computes it) while the next leaf
+    cannot change ``acc`` either, and returns the exit of the last such leaf.
+
+    It stops early, which is always safe, where the ray's exit comes within ``RUN_EPS`` of
+    a second face (near an edge or a corner the neighbour across one face need not be the
+    leaf the next points lie in), past ``tlim`` and at the grid's side.  Every point before
+    the returned parameter (less ``RUN_EPS``) lies in a leaf that was tested."""
+    tx = exit_t(px0, idpx, bx, bsize, nbx)
+    ty = exit_t(py0, idpy, by, bsize, nby)
+    tz = exit_t(pz0, idpz, bz, bsize, nbz)
+    sx = 1 if idpx > 0.0 else -1
+    sy = 1 if idpy > 0.0 else -1
+    sz = 1 if idpz > 0.0 else -1
+    t = min(tx, ty, tz)
+    while t < tlim:
+        if tx == t:
+            if ty - t < RUN_EPS or tz - t < RUN_EPS:
+                break
+            if not _leapable(pyr_min, pyr_max, (bz * nby + by) * nbx + bx + sx, acc, mip):
+                break
+            bx += sx
+            tx = exit_t(px0, idpx, bx, bsize, nbx)
+        elif ty == t:
+            if tx - t < RUN_EPS or tz - t < RUN_EPS:
+                break
+            if not _leapable(pyr_min, pyr_max, (bz * nby + by + sy) * nbx + bx, acc, mip):
+                break
+            by += sy
+            ty = exit_t(py0, idpy, by, bsize, nby)
+        else:
+            if tx - t < RUN_EPS or ty - t < RUN_EPS:
+                break
+            if not _leapable(pyr_min, pyr_max, ((bz + sz) * nby + by) * nbx + bx, acc, mip):
+                break
+            bz += sz
+            tz = exit_t(pz0, idpz, bz, bsize, nbz)
+        t = min(tx, ty, tz)
+    return t
 
 
 @helper
