@@ -84,7 +84,6 @@ LEAF_EMPTY = 1
 LEAF_HOMOGENEOUS = 2
 
 
-
 @njit(inline="always")
 def _round(t):
     # np.floor stays in floating point (one roundsd); math.floor would return an int
