@@ -63,7 +63,7 @@ from numba import njit
 from . import follow_sources, helper, threaded
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
-from .walk import RUN_EPS, box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of, march
+from .walk import RUN_EPS, box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of, leapable, march
 
 MODE_OVER_PRE = 0
 MODE_OVER_POST = 1
@@ -314,18 +314,20 @@ def warp_composite(
                         while lev + 1 < nlev:
                             l1 = lev + 1
                             k = pyr_off[l1] + ((bzl >> l1) * pyr_dims[l1, 1] + (byl >> l1)) * pyr_dims[l1, 2] + (bxl >> l1)
-                            if mode == MODE_MIP:
-                                leap = pyr_max[k] <= acc0
-                            else:
-                                leap = pyr_min[k] >= acc0
-                            if not leap:
+                            if not leapable(pyr_min, pyr_max, k, acc0, mode == MODE_MIP):
                                 break
                             lev = l1
                         node = lev if lev >= 0 else 0
-                    edge = bsize << node
-                    t = exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
-                    t = min(t, exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
-                    t = min(t, exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0]))
+                    if seed and lev == 0 and not seeding:
+                        # a MIP / MinIP ray that leaps one leaf: on through the next leaves
+                        # as long as they cannot change its extreme either
+                        t = march(px0, py0, pz0, idpx, idpy, idpz, bxl, byl, bzl, bsize, nbx, nby, nbz,
+                                  pyr_min, pyr_max, acc0, mode == MODE_MIP, z_end + 1.0 - o_s[2])
+                    else:
+                        edge = bsize << node
+                        t = exit_t(px0, idpx, bxl >> node, edge, pyr_dims[node, 2])
+                        t = min(t, exit_t(py0, idpy, byl >> node, edge, pyr_dims[node, 1]))
+                        t = min(t, exit_t(pz0, idpz, bzl >> node, edge, pyr_dims[node, 0]))
                     if composite and lev >= 0:
                         # an empty leaf: the cube of empty leaves around it may reach farther
                         d = np.int64(leaf_dist[bzl, byl, bxl])
@@ -335,11 +337,6 @@ def warp_composite(
                             tc = min(tc, cube_exit(pz0, idpz, bzl, d, bsize, nbz))
                             if tc > t:
                                 t = tc
-                    if seed and lev == 0 and not seeding:
-                        # a MIP / MinIP ray that leaps one leaf: on through the next leaves
-                        # as long as they cannot change its extreme either
-                        t = march(px0, py0, pz0, idpx, idpy, idpz, bxl, byl, bzl, bsize, nbx, nby, nbz,
-                                  pyr_min, pyr_max, acc0, mode == MODE_MIP, z_end + 1.0 - o_s[2])
                     t += o_s[2]
                     if t - RUN_EPS < z_end + 1.0:
                         last = int(math.ceil(t - RUN_EPS)) - 1

@@ -67,9 +67,9 @@ def cube_exit(p0, idp, b, d, bsize, nb):
 
 
 @helper
-def _leapable(pyr_min, pyr_max, k, acc, mip):
-    """Whether leaf ``k`` (level 0 of the pyramid) cannot change the ray's running maximum
-    (``mip``) or minimum ``acc``."""
+def leapable(pyr_min, pyr_max, k, acc, mip):
+    """Whether node ``k`` of the pyramid (flat index; level 0 = the leaves) cannot change the
+    ray's running maximum (``mip``) or minimum ``acc``."""
     if mip:
         return pyr_max[k] <= acc
     return pyr_min[k] >= acc
@@ -97,21 +97,21 @@ def march(px0, py0, pz0, idpx, idpy, idpz, bx, by, bz, bsize, nbx, nby, nbz, pyr
         if tx == t:
             if ty - t < RUN_EPS or tz - t < RUN_EPS:
                 break
-            if not _leapable(pyr_min, pyr_max, (bz * nby + by) * nbx + bx + sx, acc, mip):
+            if not leapable(pyr_min, pyr_max, (bz * nby + by) * nbx + bx + sx, acc, mip):
                 break
             bx += sx
             tx = exit_t(px0, idpx, bx, bsize, nbx)
         elif ty == t:
             if tx - t < RUN_EPS or tz - t < RUN_EPS:
                 break
-            if not _leapable(pyr_min, pyr_max, (bz * nby + by + sy) * nbx + bx, acc, mip):
+            if not leapable(pyr_min, pyr_max, (bz * nby + by + sy) * nbx + bx, acc, mip):
                 break
             by += sy
             ty = exit_t(py0, idpy, by, bsize, nby)
         else:
             if tx - t < RUN_EPS or ty - t < RUN_EPS:
                 break
-            if not _leapable(pyr_min, pyr_max, ((bz + sz) * nby + by) * nbx + bx, acc, mip):
+            if not leapable(pyr_min, pyr_max, ((bz + sz) * nby + by) * nbx + bx, acc, mip):
                 break
             bz += sz
             tz = exit_t(pz0, idpz, bz, bsize, nbz)
