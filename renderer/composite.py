@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._kernels import finish as finish_kernels
+from ._kernels import finish_ref
 from ._kernels.raycast import MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_POST, MODE_OVER_PRE, ZNONE
 from .warp import Subframe
 
@@ -76,21 +78,28 @@ def merge(subframes: list[Subframe], mode: int) -> Subframe:
 
 
 def finish(sub: Subframe, shape: tuple[int, int], mode: int, vmin: float, vmax: float,
-           consume: bool = False) -> np.ndarray:
+           consume: bool = False, backend: str = "numba") -> np.ndarray:
     """Accumulators -> float32 RGBA image [rows, cols, 4] (premultiplied; over black).
 
-    ``consume``: the caller is done with ``sub``, so a composite subframe that covers the
-    whole image in float32 is clipped in place and returned as the image (no second array
-    of the image's size per frame)."""
+    ``consume``: the caller is done with ``sub``, so a float32 subframe that covers the
+    whole image becomes the image in place (a composite one clipped, a projection's written
+    over by its grey picture: :mod:`renderer._kernels.finish`), and no second array of the
+    image's size is made per frame.  ``backend="numpy"``: the kernel's plain-numpy twin."""
     sl = (slice(sub.row0, sub.row0 + sub.shape[0]), slice(sub.col0, sub.col0 + sub.shape[1]))
-    if (consume and mode in (MODE_OVER_PRE, MODE_OVER_POST) and sub.acc.dtype == np.float32
-            and (sub.row0, sub.col0) == (0, 0) and tuple(sub.shape) == tuple(shape)):
-        return np.clip(sub.acc, 0.0, 1.0, out=sub.acc)
-    img = np.zeros(shape + (4,), dtype=np.float32)
+    whole = (consume and sub.acc.dtype == np.float32 and (sub.row0, sub.col0) == (0, 0)
+             and tuple(sub.shape) == tuple(shape))
     if mode in (MODE_OVER_PRE, MODE_OVER_POST):
+        if whole:
+            return np.clip(sub.acc, 0.0, 1.0, out=sub.acc)
+        img = np.zeros(shape + (4,), dtype=np.float32)
         # clipped as stored: 0 and 1 are exact in float32, so this is the float64 clip's result
         np.clip(sub.acc, 0.0, 1.0, out=img[sl])
         return img
+    img = sub.acc if whole else np.zeros(shape + (4,), dtype=np.float32)
+    span = vmax - vmin if vmax > vmin else 1.0
+    kern = finish_ref if backend == "numpy" else finish_kernels
+    kern.grey(sub.acc, mode == MODE_AVERAGE, float(vmin), float(span), img, sub.row0, sub.col0)
+    return img
     acc = sub.acc.astype(np.float64)
     hit = acc[..., 1] > 0
     val = acc[..., 0] / np.where(hit, acc[..., 1], 1.0) if mode == MODE_AVERAGE else acc[..., 0]

@@ -342,7 +342,8 @@ def render(volume: Volume, params: RenderParams | None = None, backend: str = "n
     stages = plan.stages
     stages.append(warp_stage(plan, sub, clock.lap(), params.filter))
     st = volume.stats
-    image = composite.finish(sub, plan.geom.image_shape, plan.mode, st["vmin"], st["vmax"], consume=True)
+    image = composite.finish(sub, plan.geom.image_shape, plan.mode, st["vmin"], st["vmax"], consume=True,
+                             backend=backend)
     stages.append(Stage("finish", "ran", clock.lap(), "accumulators to RGBA"))
     return RenderResult(image, stages, plan.geom, sub.owned, sub.visited, plan.grey, plan.ert,
                         {"leapt": sub.leapt, "octree_used": plan.tree is not None})

@@ -130,20 +130,24 @@ def test_cache_is_bounded_by_bytes():
 
 
 def test_finish_in_place_is_the_finish_into_a_new_image():
-    """``finish(consume=True)`` clips a whole-image float32 composite subframe in place;
-    every other subframe (a window inside the image, MIP accumulators) gets a new image;
-    the pictures are the same either way."""
+    """``finish(consume=True)`` turns a whole-image float32 subframe into the image in place
+    (composite: clipped; projections: their grey picture written over the accumulators);
+    a window inside the image gets a new one; the pictures are the same either way, and
+    the same from the numpy backend."""
     from renderer import composite
-    from renderer._kernels.raycast import MODE_MIP, MODE_OVER_PRE
+    from renderer._kernels.raycast import MODE_AVERAGE, MODE_MINIP, MODE_MIP, MODE_OVER_PRE
     from renderer.warp import Subframe
 
     rng = np.random.default_rng(3)
     for mode, (r0, c0, rows, cols) in [(MODE_OVER_PRE, (0, 0, 7, 9)), (MODE_OVER_PRE, (1, 2, 5, 6)),
-                                       (MODE_MIP, (0, 0, 7, 9))]:
+                                       (MODE_MIP, (0, 0, 7, 9)), (MODE_MIP, (1, 2, 5, 6)),
+                                       (MODE_MINIP, (0, 0, 7, 9)), (MODE_AVERAGE, (0, 0, 7, 9))]:
         acc = (rng.random((rows, cols, 4)) * 1.4 - 0.2).astype(np.float32)
         make = lambda: Subframe(acc.copy(), np.zeros((rows, cols), np.int32), r0, c0, 0, 0)  # noqa: E731
         want = composite.finish(make(), (7, 9), mode, 0.0, 1.0)
         sub = make()
         got = composite.finish(sub, (7, 9), mode, 0.0, 1.0, consume=True)
         assert np.array_equal(got, want) and got.dtype == np.float32
-        assert (got is sub.acc) == (mode == MODE_OVER_PRE and (r0, c0, rows, cols) == (0, 0, 7, 9))
+        assert (got is sub.acc) == ((r0, c0, rows, cols) == (0, 0, 7, 9))
+        ref = composite.finish(make(), (7, 9), mode, 0.0, 1.0, backend="numpy")
+        assert np.array_equal(got.view(np.uint32), ref.view(np.uint32))
