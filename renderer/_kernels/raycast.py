@@ -17,7 +17,8 @@ Empty space, per ray.  With ``use_tree`` the ray is cut into runs of one octree 
 ``1 << leaf_shift`` data voxels; a leaf's statistics cover every voxel that a sample inside
 it reads).  Composite rays first start and end at the box around the leaves that are not
 empty (``leaf_box``), and inside the z range of their tile of rays that can meet such a leaf
-(``tile_lo``, ``tile_hi``).  The leaf of a run's first sample is found exactly as for a single
+(``tile_lo``, ``tile_hi``); a ray whose tile meets no such leaf is written empty before any of its
+clipping.  The leaf of a run's first sample is found exactly as for a single
 sample; if the leaf can be skipped (empty, or for MIP / MinIP a maximum (minimum) that
 cannot change the ray's running value) the ray climbs to the largest such node of the
 pyramid and leaps to where it leaves it (composite modes: or, if that is farther, where it
@@ -242,6 +243,20 @@ def warp_composite(
         z_seed = -1  # screen z of the last ray's maximum (MIP) / minimum (MinIP); -1: none
         for c in range(cols):
             sx = col0 + c
+            zt_lo = 0
+            zt_hi = 0
+            if tile_clip:
+                zt_lo = np.int64(tile_lo[r >> tile_shift, c >> tile_shift])
+                zt_hi = np.int64(tile_hi[r >> tile_shift, c >> tile_shift])
+                if zt_lo > zt_hi:
+                    # no leaf that is not empty meets this tile's rays: the ray stays empty,
+                    # and none of its clipping below need be done
+                    out[r, c, 0] = 0.0
+                    out[r, c, 1] = 0.0
+                    out[r, c, 2] = 0.0
+                    out[r, c, 3] = 0.0
+                    zfirst[r, c] = ZNONE
+                    continue
             # the ray's screen z-range where it can own voxels (box grown by the margin) ...
             z_start, z_end = clip(virt_affine, sx, sy, lo[0] - margin, lo[1] - margin, lo[2] - margin,
                                    hi[0] - 1 + margin, hi[1] - 1 + margin, hi[2] - 1 + margin, 0.0, zmax)
@@ -252,12 +267,10 @@ def warp_composite(
                 z_start, z_end = box_range(inv_affine, data_off, sx - o_s[0], sy - o_s[1], leaf_box, bsize, nbx, nby,
                                            nbz, o_s[2], z_start, z_end)
             if tile_clip:  # ... and where its tile's rays can meet a leaf that is not empty
-                zt = np.int64(tile_lo[r >> tile_shift, c >> tile_shift])
-                if zt > z_start:
-                    z_start = zt
-                zt = np.int64(tile_hi[r >> tile_shift, c >> tile_shift])
-                if zt < z_end:
-                    z_end = zt
+                if zt_lo > z_start:
+                    z_start = zt_lo
+                if zt_hi < z_end:
+                    z_end = zt_hi
             acc0 = 0.0
             acc1 = 0.0
             acc2 = 0.0
