@@ -45,7 +45,10 @@ from . import threads
 LEAF = 8  # leaf edge (a power of two: the kernel finds leaves by shifting) ...
 SMALL_LEAF = 4  # ... and for composite frames of (sub)volumes of at most SMALL_VOXELS voxels
 SMALL_VOXELS = 1 << 22
-#: Below this fraction of empty leaves the skipping cannot pay for its per-sample check.
+#: Below this fraction of leaves that a ray can skip (empty) or take as a constant
+#: (homogeneous, in frames that use the shortcut) the tree is not worth building.  Its walk
+#: costs little where it saves nothing (dense TF, 256^3 with noise: 1.004x the frame without
+#: it; docs/performance.md, fifteenth round).
 MIN_EMPTY_FRACTION = 0.10
 OCTREE_MODES = ("auto", "on", "off")
 
@@ -129,7 +132,7 @@ class Octree:
         opacity change above zero) costs the flags and no structure."""
         t = replace(self, hconst=hconst, leaf_min=leaf_min, leaf_max=leaf_max, leaf_alpha_max=leaf_alpha_max,
                     threshold=threshold, build_ms=0.0, reused=True)
-        for name in ("shell", "empty_fraction"):
+        for name in ("shell", "empty_fraction", "homogeneous_fraction"):
             if name in self.__dict__:
                 t.__dict__[name] = self.__dict__[name]
         plain = self.__dict__.get("_plain")
@@ -160,6 +163,12 @@ class Octree:
     def empty_fraction(self) -> float:
         """The fraction of leaves that are empty (once per tree: the flags do not change)."""
         return float((self.flag == LEAF_EMPTY).mean()) if self.flag.size else 0.0
+
+    @functools.cached_property
+    def homogeneous_fraction(self) -> float:
+        """The fraction of leaves that are homogeneous: their samples are one constant, read
+        instead of reconstructed (unshaded frames; :func:`without_shortcut`)."""
+        return float((self.flag == LEAF_HOMOGENEOUS).mean()) if self.flag.size else 0.0
 
     def nonempty_voxels(self, shape_zyx) -> int:
         """Voxels in non-empty leaves (the cost estimate used for load balancing)."""

@@ -282,7 +282,8 @@ def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, da
 
 def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats):
     """(tree or None, Stage): the composite leaves over ``src`` from the cache or built; not
-    used under ``octree=auto`` where fewer than ``MIN_EMPTY_FRACTION`` of them are empty."""
+    used under ``octree=auto`` where fewer than ``MIN_EMPTY_FRACTION`` of them are empty or
+    (unshaded frames) homogeneous."""
     p = sc.params
     if p.octree == "off":
         return None, Stage("octree", "skipped", 0.0, "octree off")
@@ -301,10 +302,14 @@ def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats):
         status = "ran"
     ms = clock.elapsed()
     frac = tree.empty_fraction
+    # an unshaded frame takes a homogeneous leaf's samples as its constant; a shaded one
+    # samples it (the caller's without_shortcut)
+    homog = 0.0 if p.shading else tree.homogeneous_fraction
     how = " (the structure of the previous TF's tree: same flags)" if tree.reused else ""
-    detail = (f"threshold {p.octree_threshold:g}/255, {100 * frac:.0f}% of leaves empty, "
+    constant = f", {100 * homog:.0f}% homogeneous" if homog else ""
+    detail = (f"threshold {p.octree_threshold:g}/255, {100 * frac:.0f}% of leaves empty{constant}, "
               f"built in {tree.build_ms:.1f} ms{how}")
-    if p.octree == "auto" and frac < octree_stage.MIN_EMPTY_FRACTION:
+    if p.octree == "auto" and frac + homog < octree_stage.MIN_EMPTY_FRACTION:
         return None, Stage("octree", "skipped", ms, f"cannot pay: {detail}")
     return tree, Stage("octree", status, ms, f"used: {detail}")
 

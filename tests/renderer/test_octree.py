@@ -153,12 +153,24 @@ def test_a_tf_edit_that_keeps_the_flags_renders_as_a_fresh_volume(head, scene):
         assert np.array_equal(got.image, want.image)
 
 
-def test_dense_tf_turns_the_octree_off_in_auto_mode():
-    vol = Volume(sphere(32)[0])
+def test_dense_tf_turns_the_octree_off_in_auto_mode_unless_leaves_are_constant():
+    """``octree=auto`` under a TF that makes every value visible: with noise on every voxel
+    no leaf can be skipped or taken as a constant, and the tree is not used; on the plain
+    sphere (constant inside and outside) the homogeneous leaves pay in an unshaded frame,
+    which reads their constant, and not in a shaded one, which samples them."""
+    data = sphere(32)[0]
+    noisy = Volume((data + np.random.default_rng(5).uniform(0.0, 0.01, data.shape)).astype(np.float32))
     dense = ramp(-1.0, 0.0, 0.5, 0.0, 1.0)  # every value opaque: nothing to skip
-    res = render(vol, RenderParams(10, 20, 30, tf=dense))
+    res = render(noisy, RenderParams(10, 20, 30, tf=dense))
     assert not res.info["octree_used"] and res.stage("octree").status == "skipped"
     assert "cannot pay" in res.stage("octree").why
+    vol = Volume(data)
+    constant = render(vol, RenderParams(10, 20, 30, tf=dense))
+    assert constant.info["octree_used"] and "homogeneous" in constant.stage("octree").why
+    off = render(vol, RenderParams(10, 20, 30, tf=dense, octree="off"))
+    assert np.abs(constant.image - off.image).max() <= 1e-6
+    shaded = render(vol, RenderParams(10, 20, 30, tf=dense, shading=True))
+    assert not shaded.info["octree_used"] and "cannot pay" in shaded.stage("octree").why
     sparse = render(vol, RenderParams(10, 20, 30, tf="grey"))
     assert sparse.info["octree_used"] and "used" in sparse.stage("octree").why
 
