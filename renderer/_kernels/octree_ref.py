@@ -97,23 +97,34 @@ def halve(a: np.ndarray, pad, op) -> np.ndarray:
     return op(r[:, :, 0::2], r[:, :, 1::2])
 
 
-def leaf_levels(flag, dims, off, bits, count, node):
+def leaf_levels(flag, hkey, dims, off, bits, count, keys, node):
     """The counts per level are spread to the whole leaf grid, top down, one level at a time
-    (``count`` holds the leaves' counts only)."""
-    levels = [((flag == LEAF_EMPTY) | ((flag == LEAF_SAMPLE) << 1)).astype(np.uint8)]
+    (``count`` holds the leaves' counts only).  A node's constant is homogeneous-and-equal
+    where its leaves' smallest and largest key bits agree in every channel."""
+    levels = [((flag == LEAF_EMPTY) | ((flag == LEAF_SAMPLE) << 1) | ((flag == LEAF_HOMOGENEOUS) << 2)).astype(np.uint8)]
+    klo = [hkey[..., c] for c in range(4)]
+    khi = [hkey[..., c] for c in range(4)]
+    key_levels = [np.stack(klo, axis=-1)]
+    top = np.iinfo(np.uint32).max
     for _ in range(1, len(dims)):
-        levels.append(halve(levels[-1], 3, np.bitwise_and))
+        b = halve(levels[-1], 7, np.bitwise_and)
+        klo = [halve(k, top, np.minimum) for k in klo]
+        khi = [halve(k, 0, np.maximum) for k in khi]
+        same = np.logical_and.reduce([lo == hi for lo, hi in zip(klo, khi)])
+        levels.append(np.where(same, b, b & 3).astype(np.uint8))
+        key_levels.append(np.stack(klo, axis=-1))
     bits[...] = np.concatenate([b.ravel() for b in levels])
-    acc = np.zeros((1, 1, 1), np.int16)
+    keys[...] = np.concatenate([k.reshape(-1, 4) for k in key_levels])
+    acc = np.zeros((1, 1, 1), np.int32)
     for b in reversed(levels):
         for axis, n in enumerate(b.shape):
             acc = np.take(acc, np.arange(n) >> 1, axis=axis)
-        b16 = b.astype(np.int16)
-        acc = acc + ((b16 & 1) | ((b16 & 2) << 7))
+        b32 = b.astype(np.int32)
+        acc = acc + ((b32 & 1) | ((b32 & 2) << 7) | ((b32 & 4) << 14))
     count[: flag.size] = acc.ravel()
     n_empty = acc & 0xFF
-    n_busy = acc >> 8
-    node[...] = np.where(n_empty > 0, -n_empty, np.maximum(n_busy - 1, 0))
+    n_run = ((acc >> 8) & 0xFF) + (acc >> 16)
+    node[...] = np.where(n_empty > 0, -n_empty, np.maximum(n_run - 1, 0))
 
 
 def shell(flag, out):

@@ -181,7 +181,8 @@ def warp_composite(
     leaf_node : int8 [nbz, nby, nbx]
         Composite modes, per leaf: ``-1 - l`` for an empty leaf (leap over its largest
         all-empty node, at level l), else the level of the largest node around it whose
-        leaves are all sampled (``LEAF_SAMPLE``): a run goes on to that node's exit.
+        leaves are all sampled (``LEAF_SAMPLE``), or for a homogeneous leaf all homogeneous
+        with its constant: a run goes on to that node's exit.
     leaf_dist : int8 [nbz, nby, nbx]
         Composite modes, per empty leaf: the Chebyshev distance d (in leaves) to the nearest
         leaf that is not empty, so the (2d - 1)^3 leaves around it are all empty (127: at

@@ -129,7 +129,7 @@ def test_a_tf_edit_that_keeps_the_flags_reuses_the_structure(rng, leaf):
     for tab, shared in ((edit, True), (reveal, False)):
         got = octree.build(data4, 0.0, True, vtab=tab, vbase=0, stats=stats, like=first)
         want = octree.build(data4, 0.0, True, vtab=tab, vbase=0, stats=stats)
-        assert (got.leaf_node is first.leaf_node) == shared == got.reused
+        assert (got.leaf_dist is first.leaf_dist) == shared == got.reused
         _same_tree(got, want)
         _same_tree(octree.without_shortcut(got), octree.without_shortcut(want))
         assert not np.array_equal(got.hconst, first.hconst)
@@ -275,20 +275,25 @@ def test_pyramid_nodes_hold_their_leaves_range(rng, shape):
             assert t.pyr_min[k] == mins[block].min() and t.pyr_max[k] == maxs[block].max()
 
 
-def _brute_leaf_node(flag: np.ndarray) -> np.ndarray:
+def _brute_leaf_node(flag: np.ndarray, hconst: np.ndarray) -> np.ndarray:
     """leaf_node by definition: per leaf, over the aligned nodes of 2**l leaves that hold it,
-    the largest level whose leaves (inside the grid) are all empty, else all sampled."""
+    the largest level whose leaves (inside the grid) are all empty, else all sampled, else
+    (a homogeneous leaf) all homogeneous with the leaf's constant, bit for bit."""
     out = np.zeros(flag.shape, np.int8)
     top = (max(flag.shape) - 1).bit_length() + 1  # the levels up to the single root node
+    bits = hconst.view(np.uint32)
     for z, y, x in np.ndindex(*flag.shape):
         empty = busy = -1
         for lvl in range(top):
             e = 1 << lvl
-            block = flag[(z >> lvl) * e:((z >> lvl) + 1) * e, (y >> lvl) * e:((y >> lvl) + 1) * e,
-                         (x >> lvl) * e:((x >> lvl) + 1) * e]
+            sl = (slice((z >> lvl) * e, ((z >> lvl) + 1) * e), slice((y >> lvl) * e, ((y >> lvl) + 1) * e),
+                  slice((x >> lvl) * e, ((x >> lvl) + 1) * e))
+            block = flag[sl]
             if (block == octree.LEAF_EMPTY).all():
                 empty = lvl
             if (block == octree.LEAF_SAMPLE).all():
+                busy = lvl
+            if (block == octree.LEAF_HOMOGENEOUS).all() and (bits[sl] == bits[z, y, x]).all():
                 busy = lvl
         out[z, y, x] = -1 - empty if empty >= 0 else max(busy, 0)
     return out
@@ -296,15 +301,27 @@ def _brute_leaf_node(flag: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 7), (9, 16, 12)])
 @pytest.mark.parametrize("p_empty", [0.0, 0.5, 0.9, 1.0])
-def test_leaf_node_levels_match_their_definition(rng, shape, p_empty):
+@pytest.mark.parametrize("p_homogeneous", [0.2, 0.9])
+def test_leaf_node_levels_match_their_definition(rng, shape, p_empty, p_homogeneous):
     flag = np.where(rng.random(shape) < p_empty, octree.LEAF_EMPTY,
-                    np.where(rng.random(shape) < 0.2, octree.LEAF_HOMOGENEOUS, octree.LEAF_SAMPLE)).astype(np.uint8)
+                    np.where(rng.random(shape) < p_homogeneous, octree.LEAF_HOMOGENEOUS,
+                             octree.LEAF_SAMPLE)).astype(np.uint8)
     flag[: shape[0] // 2, : shape[1] // 2] = octree.LEAF_EMPTY  # a block of empty space to leap over
+    hconst = np.zeros(shape + (4,), np.float32)
+    hconst[..., 1] = rng.integers(0, 2, shape)  # two constants: nodes of one and nodes of both
+    hconst[-1, -1, -1, 3] = -0.0  # equal to 0.0, not the same bits: no run across it
+    block = shape[0] >= 8
+    if block:  # an aligned node of 2^3 leaves, all homogeneous with one constant
+        flag[6:8, 0:2, 0:2] = octree.LEAF_HOMOGENEOUS
+        hconst[6:8, 0:2, 0:2, 1] = 1.0
     z = np.zeros(shape)
+    want = _brute_leaf_node(flag, hconst)
     for ranges in (True, False):
         for backend in ("numba", "numpy"):
-            t = octree.Octree(flag, np.zeros(shape + (4,), np.float32), z, z, z, 4, 0.0, ranges=ranges, backend=backend)
-            assert np.array_equal(t.leaf_node, _brute_leaf_node(flag)), backend
+            t = octree.Octree(flag, hconst, z, z, z, 4, 0.0, ranges=ranges, backend=backend)
+            assert np.array_equal(t.leaf_node, want), backend
+    if block:
+        assert (want[6:8, 0:2, 0:2] >= 1).all()  # a run goes over the node's leaves
 
 
 @pytest.mark.nojit
@@ -331,7 +348,7 @@ def test_table_leaves_follow_their_definition(rng, dtype):
         for t in (a, b):
             assert np.array_equal(t.leaf_alpha_max, want) and np.array_equal(t.flag, flag)
             assert np.array_equal(t.hconst, vtab[i0].astype(np.float32))
-            assert np.array_equal(t.leaf_node, _brute_leaf_node(flag))
+            assert np.array_equal(t.leaf_node, _brute_leaf_node(flag, t.hconst))
         assert (a.flag == octree.LEAF_HOMOGENEOUS).any() and (a.flag == octree.LEAF_SAMPLE).any()
 
 
