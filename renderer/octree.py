@@ -120,28 +120,23 @@ class Octree:
         self.leaf_box = _busy_box(~empty)
 
     def _levels(self) -> np.ndarray:
-        """``leaf_node`` of these flags and homogeneous constants
-        (:func:`renderer._kernels.octree.leaf_levels`)."""
+        """``leaf_node`` of these flags (:func:`renderer._kernels.octree.leaf_levels`)."""
         kern = octree_kernel if self.backend == "numba" else octree_ref
         total = int(np.prod(self.pyr_dims, axis=1).sum())
         node = np.empty(self.flag.shape, np.int8)
-        hkey = np.ascontiguousarray(self.hconst, dtype=np.float32).view(np.uint32)
-        kern.leaf_levels(self.flag, hkey, self.pyr_dims, self.pyr_off, np.empty(total, np.uint8),
-                         np.empty(total, np.int32), np.empty((total, 4), np.uint32), node)
+        kern.leaf_levels(self.flag, self.pyr_dims, self.pyr_off, np.empty(total, np.uint8), np.empty(total, np.int32),
+                         node)
         return node
 
     def relabelled(self, hconst, leaf_min, leaf_max, leaf_alpha_max, threshold: float) -> "Octree":
         """These leaves with another TF's per-leaf values (arrays shaped as the fields of those
         names) and the same flags.  Everything else (the pyramid, ``leaf_node``, ``leaf_dist``,
         ``leaf_box``, the shell, the empty fraction, the shortcut-free twin's structure) is a
-        function of the flags alone (``leaf_node`` also of the homogeneous leaves' constants: it
-        is recomputed where there are any), so it is shared instead of rebuilt: a TF edit that keeps
+        function of the flags alone, so it is shared instead of rebuilt: a TF edit that keeps
         every leaf's flag (one that keeps which values are transparent, e.g. a colour or
         opacity change above zero) costs the flags and no structure."""
         t = replace(self, hconst=hconst, leaf_min=leaf_min, leaf_max=leaf_max, leaf_alpha_max=leaf_alpha_max,
                     threshold=threshold, build_ms=0.0, reused=True)
-        if (self.flag == LEAF_HOMOGENEOUS).any():
-            t.leaf_node = t._levels()  # runs over homogeneous leaves of one constant: the constants changed
         for name in ("shell", "empty_fraction", "homogeneous_fraction"):
             if name in self.__dict__:
                 t.__dict__[name] = self.__dict__[name]

@@ -71,35 +71,33 @@ def table_leaves(mins, maxs, vtab, vbase, rmax, log2, limit, flag, amax, hconst)
 
 
 @_build
-def leaf_levels(flag, hkey, dims, off, bits, count, keys, node):
+def leaf_levels(flag, dims, off, bits, count, node):
     """The levels of the node pyramid around each leaf.
 
-    ``flag`` uint8 [nbz, nby, nbx] the leaves and ``hkey`` uint32 [nbz, nby, nbx, 4] the
-    bits of a homogeneous leaf's constant; ``dims`` int64 [L, 3] (z, y, x) and ``off``
+    ``flag`` uint8 [nbz, nby, nbx] the leaves; ``dims`` int64 [L, 3] (z, y, x) and ``off``
     int64 [L] the pyramid's levels (level l: nodes of 2**l leaves per axis, dims[l] =
-    ceil(dims[l-1] / 2)) in the flat ``bits`` uint8, ``count`` int32 and ``keys`` uint32
-    [sum of level sizes(, 4)], which it fills.  ``bits``: bit 0 every leaf of the node is
-    empty, bit 1 every leaf is sampled (LEAF_SAMPLE), bit 2 every leaf is homogeneous with
-    one and the same constant (``keys``: that constant); nodes' parts outside the grid count
-    as all three.  ``node`` int8 [nbz, nby, nbx] gets, per leaf, ``-1 - l`` for an empty
-    leaf whose largest all-empty node is at level l, else the level of the largest node
-    around it whose leaves are all sampled, or (a homogeneous leaf) all homogeneous with its
-    constant: a run of the leaf's constant to that node's exit reads the same samples as one
-    run per leaf.  The properties are nested (a node has one only if its children do), so
-    counting the levels that have it is enough: ``count`` sums them top down, all three in
-    one int32 (empty in the low byte, sampled in the next, homogeneous in the third), each
-    node's its parent's plus its own, without a branch per level.
+    ceil(dims[l-1] / 2)) in the flat ``bits`` uint8 and ``count`` int32 [sum of level
+    sizes], which it fills.  ``bits``: bit 0 every leaf of the node is empty, bit 1 every
+    leaf is sampled (LEAF_SAMPLE), bit 2 every leaf is homogeneous; nodes' parts outside the
+    grid count as all three.  ``node`` int8 [nbz, nby, nbx] gets, per leaf, ``-1 - l`` for
+    an empty leaf whose largest all-empty node is at level l, else the level of the largest
+    node around it whose leaves are all sampled, or (a homogeneous leaf) all homogeneous.
+    Leaves of one such node hold one constant: their statistics cover their read footprints,
+    which overlap by a voxel plane where leaves meet, so neighbouring homogeneous leaves have
+    the same value, and a node's leaves are a connected block; a run of the leaf's constant
+    to the node's exit therefore reads the samples of one run per leaf.  The properties are
+    nested (a node has one only if its children do), so counting the levels that have it is
+    enough: ``count`` sums them top down, all three in one int32 (empty in the low byte,
+    sampled in the next, homogeneous in the third), each node's its parent's plus its own,
+    without a branch per level.
     """
     nbz, nby, nbx = flag.shape
     for z in range(nbz):
         for y in range(nby):
             for x in range(nbx):
                 f = flag[z, y, x]
-                k = (z * nby + y) * nbx + x
-                bits[k] = (1 if f == LEAF_EMPTY else 0) | (2 if f == LEAF_SAMPLE else 0) | (
+                bits[(z * nby + y) * nbx + x] = (1 if f == LEAF_EMPTY else 0) | (2 if f == LEAF_SAMPLE else 0) | (
                     4 if f == LEAF_HOMOGENEOUS else 0)
-                for c in range(4):
-                    keys[k, c] = hkey[z, y, x, c]
     nlev = dims.shape[0]
     for lv in range(1, nlev):
         pz, py, px = dims[lv - 1, 0], dims[lv - 1, 1], dims[lv - 1, 2]
@@ -107,23 +105,12 @@ def leaf_levels(flag, hkey, dims, off, bits, count, keys, node):
         for z in range(dz):
             for y in range(dy):
                 for x in range(dx):
-                    k = off[lv] + (z * dy + y) * dx + x
                     acc = 7
-                    first = True
                     for cz in range(2 * z, min(2 * z + 2, pz)):
                         for cy in range(2 * y, min(2 * y + 2, py)):
                             for cx in range(2 * x, min(2 * x + 2, px)):
-                                j = off[lv - 1] + (cz * py + cy) * px + cx
-                                acc &= bits[j]
-                                if acc & 4:
-                                    if first:
-                                        for c in range(4):
-                                            keys[k, c] = keys[j, c]
-                                        first = False
-                                    elif (keys[j, 0] != keys[k, 0] or keys[j, 1] != keys[k, 1]
-                                          or keys[j, 2] != keys[k, 2] or keys[j, 3] != keys[k, 3]):
-                                        acc &= 3
-                    bits[k] = acc
+                                acc &= bits[off[lv - 1] + (cz * py + cy) * px + cx]
+                    bits[off[lv] + (z * dy + y) * dx + x] = acc
     for lv in range(nlev - 1, -1, -1):
         dz, dy, dx = dims[lv, 0], dims[lv, 1], dims[lv, 2]
         up = lv + 1 < nlev

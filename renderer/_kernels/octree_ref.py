@@ -97,24 +97,13 @@ def halve(a: np.ndarray, pad, op) -> np.ndarray:
     return op(r[:, :, 0::2], r[:, :, 1::2])
 
 
-def leaf_levels(flag, hkey, dims, off, bits, count, keys, node):
+def leaf_levels(flag, dims, off, bits, count, node):
     """The counts per level are spread to the whole leaf grid, top down, one level at a time
-    (``count`` holds the leaves' counts only).  A node's constant is homogeneous-and-equal
-    where its leaves' smallest and largest key bits agree in every channel."""
+    (``count`` holds the leaves' counts only)."""
     levels = [((flag == LEAF_EMPTY) | ((flag == LEAF_SAMPLE) << 1) | ((flag == LEAF_HOMOGENEOUS) << 2)).astype(np.uint8)]
-    klo = [hkey[..., c] for c in range(4)]
-    khi = [hkey[..., c] for c in range(4)]
-    key_levels = [np.stack(klo, axis=-1)]
-    top = np.iinfo(np.uint32).max
     for _ in range(1, len(dims)):
-        b = halve(levels[-1], 7, np.bitwise_and)
-        klo = [halve(k, top, np.minimum) for k in klo]
-        khi = [halve(k, 0, np.maximum) for k in khi]
-        same = np.logical_and.reduce([lo == hi for lo, hi in zip(klo, khi)])
-        levels.append(np.where(same, b, b & 3).astype(np.uint8))
-        key_levels.append(np.stack(klo, axis=-1))
+        levels.append(halve(levels[-1], 7, np.bitwise_and))
     bits[...] = np.concatenate([b.ravel() for b in levels])
-    keys[...] = np.concatenate([k.reshape(-1, 4) for k in key_levels])
     acc = np.zeros((1, 1, 1), np.int32)
     for b in reversed(levels):
         for axis, n in enumerate(b.shape):

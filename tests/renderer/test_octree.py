@@ -275,25 +275,21 @@ def test_pyramid_nodes_hold_their_leaves_range(rng, shape):
             assert t.pyr_min[k] == mins[block].min() and t.pyr_max[k] == maxs[block].max()
 
 
-def _brute_leaf_node(flag: np.ndarray, hconst: np.ndarray) -> np.ndarray:
+def _brute_leaf_node(flag: np.ndarray) -> np.ndarray:
     """leaf_node by definition: per leaf, over the aligned nodes of 2**l leaves that hold it,
     the largest level whose leaves (inside the grid) are all empty, else all sampled, else
-    (a homogeneous leaf) all homogeneous with the leaf's constant, bit for bit."""
+    all homogeneous."""
     out = np.zeros(flag.shape, np.int8)
     top = (max(flag.shape) - 1).bit_length() + 1  # the levels up to the single root node
-    bits = hconst.view(np.uint32)
     for z, y, x in np.ndindex(*flag.shape):
         empty = busy = -1
         for lvl in range(top):
             e = 1 << lvl
-            sl = (slice((z >> lvl) * e, ((z >> lvl) + 1) * e), slice((y >> lvl) * e, ((y >> lvl) + 1) * e),
-                  slice((x >> lvl) * e, ((x >> lvl) + 1) * e))
-            block = flag[sl]
+            block = flag[(z >> lvl) * e:((z >> lvl) + 1) * e, (y >> lvl) * e:((y >> lvl) + 1) * e,
+                         (x >> lvl) * e:((x >> lvl) + 1) * e]
             if (block == octree.LEAF_EMPTY).all():
                 empty = lvl
-            if (block == octree.LEAF_SAMPLE).all():
-                busy = lvl
-            if (block == octree.LEAF_HOMOGENEOUS).all() and (bits[sl] == bits[z, y, x]).all():
+            if (block == octree.LEAF_SAMPLE).all() or (block == octree.LEAF_HOMOGENEOUS).all():
                 busy = lvl
         out[z, y, x] = -1 - empty if empty >= 0 else max(busy, 0)
     return out
@@ -307,21 +303,64 @@ def test_leaf_node_levels_match_their_definition(rng, shape, p_empty, p_homogene
                     np.where(rng.random(shape) < p_homogeneous, octree.LEAF_HOMOGENEOUS,
                              octree.LEAF_SAMPLE)).astype(np.uint8)
     flag[: shape[0] // 2, : shape[1] // 2] = octree.LEAF_EMPTY  # a block of empty space to leap over
-    hconst = np.zeros(shape + (4,), np.float32)
-    hconst[..., 1] = rng.integers(0, 2, shape)  # two constants: nodes of one and nodes of both
-    hconst[-1, -1, -1, 3] = -0.0  # equal to 0.0, not the same bits: no run across it
     block = shape[0] >= 8
-    if block:  # an aligned node of 2^3 leaves, all homogeneous with one constant
+    if block:  # an aligned node of 2^3 leaves, all homogeneous
         flag[6:8, 0:2, 0:2] = octree.LEAF_HOMOGENEOUS
-        hconst[6:8, 0:2, 0:2, 1] = 1.0
     z = np.zeros(shape)
-    want = _brute_leaf_node(flag, hconst)
+    want = _brute_leaf_node(flag)
     for ranges in (True, False):
         for backend in ("numba", "numpy"):
-            t = octree.Octree(flag, hconst, z, z, z, 4, 0.0, ranges=ranges, backend=backend)
+            t = octree.Octree(flag, np.zeros(shape + (4,), np.float32), z, z, z, 4, 0.0, ranges=ranges, backend=backend)
             assert np.array_equal(t.leaf_node, want), backend
     if block:
         assert (want[6:8, 0:2, 0:2] >= 1).all()  # a run goes over the node's leaves
+
+
+def _runs_hold_one_constant(tree) -> int:
+    """Check that every homogeneous leaf's run (its node at level ``leaf_node``) covers only
+    leaves of its own constant; returns how many leaves' runs span more than the leaf."""
+    spans = 0
+    for z, y, x in zip(*np.nonzero(tree.flag == octree.LEAF_HOMOGENEOUS)):
+        lvl = int(tree.leaf_node[z, y, x])
+        if lvl == 0:
+            continue
+        spans += 1
+        e = 1 << lvl
+        sl = (slice((z >> lvl) * e, ((z >> lvl) + 1) * e), slice((y >> lvl) * e, ((y >> lvl) + 1) * e),
+              slice((x >> lvl) * e, ((x >> lvl) + 1) * e))
+        assert (tree.flag[sl] == octree.LEAF_HOMOGENEOUS).all()
+        assert (tree.hconst[sl] == tree.hconst[z, y, x]).all(), (z, y, x, lvl)
+    return spans
+
+
+@pytest.mark.parametrize("kind", ["table", "classified", "post"])
+def test_a_run_over_homogeneous_leaves_holds_one_constant(rng, kind, monkeypatch):
+    """Neighbouring homogeneous leaves share a voxel plane of their read footprints, so a run
+    over a node of homogeneous leaves (``leaf_node``) reads one constant: the kernel takes
+    the first leaf's for the whole run.  Checked on blocks of several constant values, whose
+    leaves meet leaves of other constants, in each path that makes homogeneous leaves."""
+    data = rng.integers(0, 4, (5, 6, 7)).repeat(8, 0).repeat(8, 1).repeat(8, 2)[:37, :45, :51]  # 8^3 blocks
+    data = (data * 50 + 20).astype(np.uint8)
+    spans = 0
+    for leaf_edge in (4, 8):
+        stats = octree.leaf_stats(data[..., None], leaf=leaf_edge)
+        if kind == "table":
+            vtab = np.linspace(0.1, 1.0, 256)[:, None].repeat(4, 1)
+            vtab[:, 0] = rng.random(256)
+            args = dict(pre=True, vtab=vtab, vbase=0, stats=stats)
+            src = data[..., None]
+        elif kind == "classified":
+            colours = rng.random((256, 4)).astype(np.float32) * 0.5 + 0.1
+            src = colours[data]
+            args = dict(pre=True, stats=octree.leaf_stats(src, leaf=leaf_edge))
+        else:
+            lut = np.linspace(0.0, 1.0, 256 * 4).reshape(256, 4).astype(np.float32)
+            args = dict(pre=False, lut=lut, lut_lo=0.0, lut_scale=1.0, stats=stats)
+            src = data[..., None].astype(np.float32)
+        monkeypatch.setattr(octree, "leaf_size", lambda *a, **k: leaf_edge)
+        tree = octree.build(src, 0.0, **args)
+        spans += _runs_hold_one_constant(tree)
+    assert spans > 0  # runs over several leaves happen
 
 
 @pytest.mark.nojit
@@ -348,7 +387,7 @@ def test_table_leaves_follow_their_definition(rng, dtype):
         for t in (a, b):
             assert np.array_equal(t.leaf_alpha_max, want) and np.array_equal(t.flag, flag)
             assert np.array_equal(t.hconst, vtab[i0].astype(np.float32))
-            assert np.array_equal(t.leaf_node, _brute_leaf_node(flag, t.hconst))
+            assert np.array_equal(t.leaf_node, _brute_leaf_node(flag))
         assert (a.flag == octree.LEAF_HOMOGENEOUS).any() and (a.flag == octree.LEAF_SAMPLE).any()
 
 
