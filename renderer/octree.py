@@ -39,6 +39,7 @@ import numpy as np
 
 from ._kernels import octree as octree_kernel
 from ._kernels import octree_ref, readonly
+from ._kernels.normals import FLAT
 from ._kernels.raycast import LEAF_EMPTY, LEAF_HOMOGENEOUS, LEAF_SAMPLE
 from . import threads
 
@@ -131,7 +132,7 @@ class Octree:
     def relabelled(self, hconst, leaf_min, leaf_max, leaf_alpha_max, threshold: float) -> "Octree":
         """These leaves with another TF's per-leaf values (arrays shaped as the fields of those
         names) and the same flags.  Everything else (the pyramid, ``leaf_node``, ``leaf_dist``,
-        ``leaf_box``, the shell, the empty fraction, the shortcut-free twin's structure) is a
+        ``leaf_box``, the shell, the empty fraction, the shaded frames' variants' structure) is a
         function of the flags alone, so it is shared instead of rebuilt: a TF edit that keeps
         every leaf's flag (one that keeps which values are transparent, e.g. a colour or
         opacity change above zero) costs the flags and no structure."""
@@ -140,9 +141,10 @@ class Octree:
         for name in ("shell", "empty_fraction", "homogeneous_fraction"):
             if name in self.__dict__:
                 t.__dict__[name] = self.__dict__[name]
-        plain = self.__dict__.get("_plain")
-        if plain is not None:
-            t.__dict__["_plain"] = plain.relabelled(hconst, leaf_min, leaf_max, leaf_alpha_max, threshold)
+        shaded = self.__dict__.get("_shaded")
+        if shaded:
+            t.__dict__["_shaded"] = {k: v.relabelled(hconst, leaf_min, leaf_max, leaf_alpha_max, threshold)
+                                     for k, v in shaded.items()}
         return t
 
     @property
@@ -300,14 +302,45 @@ def minmax(stats, shape_zyx, backend: str = "numba") -> Octree:
 
 
 def without_shortcut(tree: Octree) -> Octree:
-    """The same leaves with the homogeneous shortcut off (a shaded leaf is not constant);
-    built once per tree and kept on it, since the tree is cached and shading asks per frame."""
-    plain = tree.__dict__.get("_plain")
-    if plain is None:
-        flag = np.where(tree.flag == LEAF_HOMOGENEOUS, LEAF_SAMPLE, tree.flag).astype(np.uint8)
-        plain = replace(tree, flag=flag, pyr_off=None)  # pyramid rebuilt: more leaves are plain
-        tree.__dict__["_plain"] = plain
-    return plain
+    """The same leaves with the homogeneous shortcut off (:func:`shaded_leaves` where no leaf
+    is flat)."""
+    return shaded_leaves(tree, None, "plain")
+
+
+def flat_leaves(codes: np.ndarray, shape_nb, leaf: int, backend: str = "numba") -> np.ndarray:
+    """bool [nbz, nby, nbx]: leaves (edge ``leaf``, grid ``shape_nb``) whose read footprint
+    has the vanishing-gradient normal code only (``codes`` uint16 [nz, ny, nx], the quantised
+    normals): every corner a sample there reads shades alike, to ka + kd and no highlight, in
+    any view."""
+    out = np.empty(tuple(shape_nb), bool)
+    (octree_kernel if backend == "numba" else octree_ref).flat_leaves(readonly(codes), leaf, FLAT, out)
+    return out
+
+
+def shaded_leaves(tree: Octree, flat: np.ndarray | None, key) -> Octree:
+    """The leaves of a shaded frame.  A homogeneous leaf is one constant there only if its
+    normals are too: it stays homogeneous where ``flat`` (:func:`flat_leaves`; None: nowhere)
+    and is sampled elsewhere.  The constants are the tree's own (post-classification: the
+    warp shades their zero gradient); pre-classified frames put their shaded ones in with
+    :func:`with_constants`.  Built once per ``key`` and kept on the tree (the tree is cached,
+    and shading asks per frame); a TF edit that keeps the flags keeps it (:meth:`Octree.relabelled`)."""
+    kept = tree.__dict__.setdefault("_shaded", {})
+    if key not in kept:
+        drop = tree.flag == LEAF_HOMOGENEOUS
+        if flat is not None:
+            drop &= ~flat
+        flag = np.where(drop, LEAF_SAMPLE, tree.flag).astype(np.uint8)
+        kept[key] = replace(tree, flag=flag, pyr_off=None)  # pyramid rebuilt for the new flags
+    return kept[key]
+
+
+def with_constants(tree: Octree, key, make) -> Octree:
+    """``tree`` with the homogeneous leaves' constants ``make()`` (float32 [nbz, nby, nbx, 4]),
+    built once per ``key`` and kept on the tree; the structure is shared."""
+    kept = tree.__dict__.setdefault("_constants", {})
+    if key not in kept:
+        kept[key] = tree.relabelled(make(), tree.leaf_min, tree.leaf_max, tree.leaf_alpha_max, tree.threshold)
+    return kept[key]
 
 
 def _busy_box(busy: np.ndarray) -> np.ndarray:

@@ -176,7 +176,7 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region
     classes, cstage = _classify_stage(sc, tf, per_value)
     cstage.ms += table_ms
     data4, stab, sstage = _shade_stage(sc, classes, grad, codes, light, lighting)
-    tree, ostage = _octree_stage(sc, tf, classes, data4)
+    tree, ostage = _octree_stage(sc, tf, classes, data4, codes, stab)
     return FramePlan(
         geom, kernel_mode(params), FILTERS[params.filter], data4, start, classes.lut, classes.lut_lo,
         classes.lut_scale, sc.composite and params.shading and (params.classification == "post" or stab is not None),
@@ -249,7 +249,8 @@ def _shade_stage(sc: _Scope, classes: _Classes, grad, codes, light, lighting):
                                   "gradients rebuilt from the quantised codes")
 
 
-def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, data4: np.ndarray):
+def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, data4: np.ndarray, codes=None,
+                  stab=None):
     """(tree or None, Stage): MIP / MinIP leaves over the scalar range, or the composite
     leaves over what the warp reads (cached per TF, step, threshold, region, backend)."""
     p = sc.params
@@ -273,17 +274,48 @@ def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, da
         if data4.shape[3] == 1:
             stats = _leaf_stats(sc, sc.scalar)
         src, key = data4, ("post", tf.key, step, p.shading, p.gradient)
-    tree, stage = _octree(sc, src, classes, key + (sc.rkey, sc.backend), stats)
-    if tree is not None and p.shading:
-        # emptiness does not depend on the view; a shaded leaf is not constant
-        tree = octree_stage.without_shortcut(tree)
-    return tree, stage
+    return _octree(sc, src, classes, key + (sc.rkey, sc.backend), stats,
+                   lambda t: _frame_leaves(sc, classes, t, codes, stab))
 
 
-def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats):
+def _frame_leaves(sc: _Scope, classes: _Classes, tree, codes, stab):
+    """The leaves this frame renders with: the tree itself unshaded; shaded, its homogeneous
+    leaves stay constant only where their normals are flat (quantised normals: every corner
+    shades to ka + kd, no highlight) or, with exact normals, post-classified (the constant
+    holds the gradient too); elsewhere they are sampled (emptiness does not depend on the view)."""
+    p = sc.params
+    if not p.shading:
+        return tree
+    if codes is None:
+        if classes.vtab is None and classes.classified is None:
+            return tree  # post-classification with exact gradients: the constant is (scalar, gradient)
+        return octree_stage.without_shortcut(tree)
+    if not (tree.flag == octree_stage.LEAF_HOMOGENEOUS).any():
+        return tree
+    flat, _ = _cached(sc.volume, ("flat-leaves", p.gradient, sc.rkey, sc.backend, tree.leaf_size),
+                      lambda: octree_stage.flat_leaves(codes.codes, tree.flag.shape, tree.leaf_size, sc.backend))
+    variant = octree_stage.shaded_leaves(tree, flat, ("flat", p.gradient))
+    if classes.vtab is None:
+        return variant  # post-classification: the warp shades the constant's zero gradient
+    f, sp = (float(v) for v in stab[octree_stage.FLAT])
+    return octree_stage.with_constants(variant, (f, sp), lambda: _flat_constants(variant, classes, f, sp))
+
+
+def _flat_constants(tree, classes: _Classes, f: float, sp: float) -> np.ndarray:
+    """float32 [nbz, nby, nbx, 4]: each homogeneous leaf's value classified through the
+    per-value table and shaded as the warp shades a corner of the flat code: channel
+    ``min(c * f + a * sp, a)``, alpha ``a``."""
+    k = np.clip(tree.leaf_min.astype(np.int64) - classes.vbase, 0, len(classes.vtab) - 1)
+    row = np.asarray(classes.vtab, dtype=np.float64)[k]
+    a = row[..., 3:4]
+    out = np.concatenate([np.minimum(row[..., :3] * f + a * sp, a), a], axis=-1).astype(np.float32)
+    return np.where((tree.flag == octree_stage.LEAF_HOMOGENEOUS)[..., None], out, tree.hconst)
+
+
+def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats, frame_leaves):
     """(tree or None, Stage): the composite leaves over ``src`` from the cache or built; not
     used under ``octree=auto`` where fewer than ``MIN_EMPTY_FRACTION`` of them are empty or
-    (unshaded frames) homogeneous."""
+    homogeneous in the leaves of this frame (``frame_leaves`` of the tree)."""
     p = sc.params
     if p.octree == "off":
         return None, Stage("octree", "skipped", 0.0, "octree off")
@@ -301,10 +333,9 @@ def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats):
         sc.volume.cache.put(last, tree)
         status = "ran"
     ms = clock.elapsed()
+    tree = frame_leaves(tree)  # shaded frames: fewer homogeneous leaves
     frac = tree.empty_fraction
-    # an unshaded frame takes a homogeneous leaf's samples as its constant; a shaded one
-    # samples it (the caller's without_shortcut)
-    homog = 0.0 if p.shading else tree.homogeneous_fraction
+    homog = tree.homogeneous_fraction  # their samples are read as a constant
     how = " (the structure of the previous TF's tree: same flags)" if tree.reused else ""
     constant = f", {100 * homog:.0f}% homogeneous" if homog else ""
     detail = (f"threshold {p.octree_threshold:g}/255, {100 * frac:.0f}% of leaves empty{constant}, "

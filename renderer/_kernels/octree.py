@@ -134,6 +134,33 @@ def leaf_levels(flag, dims, off, bits, count, node):
 
 
 @_build
+def flat_leaves(codes, bsize, code, out):
+    """``out`` bool [nbz, nby, nbx]: every voxel of the leaf's read footprint (as
+    :func:`leaf_minmax`'s: its voxels and the next plane along each axis) has normal code
+    ``code`` in ``codes`` uint16 [nz, ny, nx]."""
+    nz, ny, nx = codes.shape
+    nbz, nby, nbx = out.shape
+    for bz in range(nbz):
+        for by in range(nby):
+            for bx in range(nbx):
+                z1 = min((bz + 1) * bsize, nz - 1)
+                y1 = min((by + 1) * bsize, ny - 1)
+                x1 = min((bx + 1) * bsize, nx - 1)
+                ok = True
+                for z in range(bz * bsize, z1 + 1):
+                    for y in range(by * bsize, y1 + 1):
+                        for x in range(bx * bsize, x1 + 1):
+                            if codes[z, y, x] != code:
+                                ok = False
+                                break
+                        if not ok:
+                            break
+                    if not ok:
+                        break
+                out[bz, by, bx] = ok
+
+
+@_build
 def shell(flag, out):
     """The busy leaves on the surface of the busy region: every leaf of ``flag`` uint8
     [nbz, nby, nbx] that is not LEAF_EMPTY and has a face on the grid's side or next to an
@@ -157,4 +184,4 @@ def shell(flag, out):
     return k
 
 
-follow_sources(leaf_minmax, table_leaves, leaf_levels, shell)
+follow_sources(leaf_minmax, table_leaves, leaf_levels, flat_leaves, shell)

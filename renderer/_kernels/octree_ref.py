@@ -116,6 +116,13 @@ def leaf_levels(flag, dims, off, bits, count, node):
     node[...] = np.where(n_empty > 0, -n_empty, np.maximum(n_run - 1, 0))
 
 
+def flat_leaves(codes, bsize, code, out):
+    nbz, nby, nbx = out.shape
+    for bz, by, bx in np.ndindex(nbz, nby, nbx):
+        out[bz, by, bx] = (codes[bz * bsize:(bz + 1) * bsize + 1, by * bsize:(by + 1) * bsize + 1,
+                                 bx * bsize:(bx + 1) * bsize + 1] == code).all()
+
+
 def shell(flag, out):
     busy = flag != LEAF_EMPTY
     inner = np.zeros_like(busy)

@@ -135,6 +135,42 @@ def test_a_tf_edit_that_keeps_the_flags_reuses_the_structure(rng, leaf):
         assert not np.array_equal(got.hconst, first.hconst)
 
 
+def test_flat_leaves_follow_their_definition(rng):
+    """Leaves whose read footprint holds the vanishing-gradient code only, both backends."""
+    from renderer._kernels.normals import FLAT
+
+    codes = np.full((19, 22, 13), FLAT, np.uint16)
+    codes[rng.random(codes.shape) < 0.01] = 7
+    nb = (5, 6, 4)
+    want = np.array([[[(codes[z * 4:z * 4 + 5, y * 4:y * 4 + 5, x * 4:x * 4 + 5] == FLAT).all() for x in range(nb[2])]
+                      for y in range(nb[1])] for z in range(nb[0])])
+    assert want.any() and not want.all()
+    for backend in ("numba", "numpy"):
+        assert np.array_equal(octree.flat_leaves(codes, nb, 4, backend), want), backend
+
+
+@pytest.mark.parametrize("kind", [dict(classification="pre"), dict(classification="post"),
+                                  dict(classification="post", normals="exact")], ids=["pre", "post", "post-exact"])
+@pytest.mark.parametrize("angles", [(0, 0, 0), (30, -20, 75)])
+def test_shaded_homogeneous_leaves_are_read_as_constants_where_that_is_exact(kind, angles):
+    """Shaded frames keep a homogeneous leaf's shortcut only where its constant is what the
+    samples would be: quantised normals all flat in its footprint (every corner shades to
+    ka + kd, no highlight), or post-classification with exact gradients (the constant holds
+    the gradient).  Blocks of constant values: leaves inside a block are flat, leaves at its
+    faces are homogeneous but not flat (their normals see the next block).  The tree's frame
+    is the frame without it, and it does read constants."""
+    data = (np.indices((5, 5, 5)).sum(axis=0) % 3 * 60 + 40).repeat(12, 0).repeat(12, 1).repeat(12, 2)
+    vol = Volume(data.astype(np.uint8))
+    dense = ramp(0.0, 255.0, 0.05, 0.0, 255.0)  # every value visible: little to skip but the constants
+    p = RenderParams(*angles, tf=dense, shading=True, **kind)
+    off = render(vol, p.with_(octree="off"))
+    on = render(vol, p.with_(octree="on"))
+    assert np.abs(on.image - off.image).max() <= TOL
+    assert "homogeneous" in on.stage("octree").why
+    auto = render(vol, p)  # the constants make the tree pay
+    assert auto.info["octree_used"] and np.array_equal(auto.image, on.image)
+
+
 @pytest.mark.parametrize("scene", ["head", "phantom"])
 def test_a_tf_edit_that_keeps_the_flags_renders_as_a_fresh_volume(head, scene):
     """Through the pipeline: the edited TF's frame after a frame of the first TF (a tree
