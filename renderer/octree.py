@@ -174,7 +174,7 @@ class Octree:
     @functools.cached_property
     def homogeneous_fraction(self) -> float:
         """The fraction of leaves that are homogeneous: their samples are one constant, read
-        instead of reconstructed (unshaded frames; :func:`without_shortcut`)."""
+        instead of reconstructed (a shaded frame's tree keeps fewer: :func:`shaded_leaves`)."""
         return float((self.flag == LEAF_HOMOGENEOUS).mean()) if self.flag.size else 0.0
 
     def nonempty_voxels(self, shape_zyx) -> int:
@@ -323,7 +323,8 @@ def shaded_leaves(tree: Octree, flat: np.ndarray | None, key) -> Octree:
     and is sampled elsewhere.  The constants are the tree's own (post-classification: the
     warp shades their zero gradient); pre-classified frames put their shaded ones in with
     :func:`with_constants`.  Built once per ``key`` and kept on the tree (the tree is cached,
-    and shading asks per frame); a TF edit that keeps the flags keeps it (:meth:`Octree.relabelled`)."""
+    and shading asks per frame); a TF edit that keeps the flags keeps its structure
+    (:meth:`Octree.relabelled`)."""
     kept = tree.__dict__.setdefault("_shaded", {})
     if key not in kept:
         drop = tree.flag == LEAF_HOMOGENEOUS

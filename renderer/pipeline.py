@@ -333,13 +333,14 @@ def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats, frame_le
         sc.volume.cache.put(last, tree)
         status = "ran"
     ms = clock.elapsed()
+    how = " (the structure of the previous TF's tree: same flags)" if tree.reused else ""
+    built = tree.build_ms
     tree = frame_leaves(tree)  # shaded frames: fewer homogeneous leaves
     frac = tree.empty_fraction
     homog = tree.homogeneous_fraction  # their samples are read as a constant
-    how = " (the structure of the previous TF's tree: same flags)" if tree.reused else ""
     constant = f", {100 * homog:.0f}% homogeneous" if homog else ""
     detail = (f"threshold {p.octree_threshold:g}/255, {100 * frac:.0f}% of leaves empty{constant}, "
-              f"built in {tree.build_ms:.1f} ms{how}")
+              f"built in {built:.1f} ms{how}")
     if p.octree == "auto" and frac + homog < octree_stage.MIN_EMPTY_FRACTION:
         return None, Stage("octree", "skipped", ms, f"cannot pay: {detail}")
     return tree, Stage("octree", status, ms, f"used: {detail}")
