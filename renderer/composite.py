@@ -100,10 +100,3 @@ def finish(sub: Subframe, shape: tuple[int, int], mode: int, vmin: float, vmax: 
     kern = finish_ref if backend == "numpy" else finish_kernels
     kern.grey(sub.acc, mode == MODE_AVERAGE, float(vmin), float(span), img, sub.row0, sub.col0)
     return img
-    acc = sub.acc.astype(np.float64)
-    hit = acc[..., 1] > 0
-    val = acc[..., 0] / np.where(hit, acc[..., 1], 1.0) if mode == MODE_AVERAGE else acc[..., 0]
-    span = vmax - vmin if vmax > vmin else 1.0
-    g = np.where(hit, np.clip((val - vmin) / span, 0.0, 1.0), 0.0)
-    img[sl] = np.stack([g, g, g, hit.astype(np.float64)], axis=-1)
-    return img
