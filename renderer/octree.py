@@ -105,7 +105,11 @@ class Octree:
         self.pyr_dims = np.array(dims, dtype=np.int64)
         sizes = np.prod(self.pyr_dims, axis=1)
         self.pyr_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        self.leaf_node = self._levels()
+        self.leaf_node = np.empty(self.flag.shape, np.int8)
+        kern = octree_kernel if self.backend == "numba" else octree_ref
+        total = int(sizes.sum())
+        kern.leaf_levels(self.flag, self.pyr_dims, self.pyr_off, np.empty(total, np.uint8), np.empty(total, np.int32),
+                         self.leaf_node)
         if self.ranges:
             lo, hi = [self.leaf_min], [self.leaf_max]
             for _ in range(1, len(dims)):
@@ -119,15 +123,6 @@ class Octree:
         if self.leaf_dist is None:
             self.leaf_dist = _empty_distance(empty) if self.distances else np.zeros(empty.shape, np.int8)
         self.leaf_box = _busy_box(~empty)
-
-    def _levels(self) -> np.ndarray:
-        """``leaf_node`` of these flags (:func:`renderer._kernels.octree.leaf_levels`)."""
-        kern = octree_kernel if self.backend == "numba" else octree_ref
-        total = int(np.prod(self.pyr_dims, axis=1).sum())
-        node = np.empty(self.flag.shape, np.int8)
-        kern.leaf_levels(self.flag, self.pyr_dims, self.pyr_off, np.empty(total, np.uint8), np.empty(total, np.int32),
-                         node)
-        return node
 
     def relabelled(self, hconst, leaf_min, leaf_max, leaf_alpha_max, threshold: float) -> "Octree":
         """These leaves with another TF's per-leaf values (arrays shaped as the fields of those

@@ -29,6 +29,7 @@ import numpy as np
 from . import classify as classify_stage
 from . import composite, normals as normals_stage, octree as octree_stage, shade as shade_stage
 from ._kernels.raycast import MODE_OVER_POST, MODE_OVER_PRE
+from ._kernels.sampling_ref import shaded_rows
 from .gradient import gradient
 from .params import (  # noqa: F401  (re-exported: the server and web tiers import them from here)
     CLASSIFICATIONS, MODE_CODES, PARAM_CHOICES, PARAM_RANGES, RenderParams, coerce_inputs, kernel_mode,
@@ -290,26 +291,24 @@ def _frame_leaves(sc: _Scope, classes: _Classes, tree, codes, stab):
         if classes.vtab is None and classes.classified is None:
             return tree  # post-classification with exact gradients: the constant is (scalar, gradient)
         return octree_stage.without_shortcut(tree)
-    if not (tree.flag == octree_stage.LEAF_HOMOGENEOUS).any():
+    if not tree.homogeneous_fraction:
         return tree
     flat, _ = _cached(sc.volume, ("flat-leaves", p.gradient, sc.rkey, sc.backend, tree.leaf_size),
                       lambda: octree_stage.flat_leaves(codes.codes, tree.flag.shape, tree.leaf_size, sc.backend))
     variant = octree_stage.shaded_leaves(tree, flat, ("flat", p.gradient))
     if classes.vtab is None:
         return variant  # post-classification: the warp shades the constant's zero gradient
-    f, sp = (float(v) for v in stab[octree_stage.FLAT])
-    return octree_stage.with_constants(variant, (f, sp), lambda: _flat_constants(variant, classes, f, sp))
+    key = tuple(float(v) for v in stab[octree_stage.FLAT])  # (ka + kd, 0): the flat code's shading
+    return octree_stage.with_constants(variant, key, lambda: _flat_constants(variant, classes, stab))
 
 
-def _flat_constants(tree, classes: _Classes, f: float, sp: float) -> np.ndarray:
+def _flat_constants(tree, classes: _Classes, stab) -> np.ndarray:
     """float32 [nbz, nby, nbx, 4]: each homogeneous leaf's value classified through the
-    per-value table and shaded as the warp shades a corner of the flat code: channel
-    ``min(c * f + a * sp, a)``, alpha ``a``."""
+    per-value table and shaded as the warp shades a corner of the flat code
+    (:func:`renderer._kernels.sampling_ref.shaded_rows`)."""
     k = np.clip(tree.leaf_min.astype(np.int64) - classes.vbase, 0, len(classes.vtab) - 1)
-    row = np.asarray(classes.vtab, dtype=np.float64)[k]
-    a = row[..., 3:4]
-    out = np.concatenate([np.minimum(row[..., :3] * f + a * sp, a), a], axis=-1).astype(np.float32)
-    return np.where((tree.flag == octree_stage.LEAF_HOMOGENEOUS)[..., None], out, tree.hconst)
+    rows = shaded_rows(np.asarray(classes.vtab, dtype=np.float64)[k], stab[octree_stage.FLAT].astype(np.float64))
+    return np.where((tree.flag == octree_stage.LEAF_HOMOGENEOUS)[..., None], rows.astype(np.float32), tree.hconst)
 
 
 def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats, frame_leaves):

@@ -37,6 +37,14 @@ def sample_points(data, p, filt, corner=None):
     return out
 
 
+def shaded_rows(rgba, st):
+    """Premultiplied rows ``rgba`` float64 [..., 4] shaded as the kernel shades a corner
+    (``sampling._shaded_rgb``): channel ``min(c * f + a * s, a)`` for ``st`` = (f, s) float64
+    [..., 2] of its normal code; alpha unchanged."""
+    a = rgba[..., 3:4]
+    return np.concatenate([np.minimum(rgba[..., :3] * st[..., :1] + a * st[..., 1:2], a), a], axis=-1)
+
+
 def corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, stab):
     """The per-corner read of the kernel's table modes (see raycast.sample), or None."""
     if mode == MODE_OVER_PRE and data.shape[3] == 1:
@@ -45,10 +53,7 @@ def corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, s
         def pre(iz, iy, ix):
             rgba = vt[data[iz, iy, ix, 0].astype(np.int64) - vbase]
             if shading:
-                st = stab.astype(np.float64)[normals[iz, iy, ix]]
-                a = rgba[:, 3:4]
-                rgb = np.minimum(rgba[:, :3] * st[:, :1] + a * st[:, 1:2], a)
-                rgba = np.concatenate([rgb, a], axis=-1)
+                rgba = shaded_rows(rgba, stab.astype(np.float64)[normals[iz, iy, ix]])
             return rgba
         return pre
     if mode == MODE_OVER_POST and shading and ntab.shape[0] > 0:
