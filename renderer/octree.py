@@ -39,7 +39,6 @@ import numpy as np
 
 from ._kernels import octree as octree_kernel
 from ._kernels import octree_ref, readonly
-from ._kernels.normals import FLAT
 from ._kernels.raycast import LEAF_EMPTY, LEAF_HOMOGENEOUS, LEAF_SAMPLE
 from . import threads
 
@@ -302,13 +301,13 @@ def without_shortcut(tree: Octree) -> Octree:
     return shaded_leaves(tree, None, "plain")
 
 
-def flat_leaves(codes: np.ndarray, shape_nb, leaf: int, backend: str = "numba") -> np.ndarray:
+def flat_leaves(codes: np.ndarray, flat: int, shape_nb, leaf: int, backend: str = "numba") -> np.ndarray:
     """bool [nbz, nby, nbx]: leaves (edge ``leaf``, grid ``shape_nb``) whose read footprint
-    has the vanishing-gradient normal code only (``codes`` uint16 [nz, ny, nx], the quantised
-    normals): every corner a sample there reads shades alike, to ka + kd and no highlight, in
-    any view."""
+    has the vanishing gradient's code ``flat`` only (``codes`` [nz, ny, nx], the quantised
+    normals: uint16 direction codes or uint32 packed gradients): every corner a sample there
+    reads shades alike, to ka + kd and no highlight, in any view."""
     out = np.empty(tuple(shape_nb), bool)
-    (octree_kernel if backend == "numba" else octree_ref).flat_leaves(readonly(codes), leaf, FLAT, out)
+    (octree_kernel if backend == "numba" else octree_ref).flat_leaves(readonly(codes), leaf, flat, out)
     return out
 
 

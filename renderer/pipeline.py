@@ -68,7 +68,7 @@ class FramePlan:
     stages: list[Stage]
     vtab: np.ndarray | None = None  # per-value classification (integer scalars, pre)
     vbase: int = 0
-    quant: normals_stage.Quantised | None = None  # quantised gradients over data4
+    quant: normals_stage.Quantised | normals_stage.Packed | None = None  # quantised gradients over data4
     stab: np.ndarray | None = None  # this frame's shading table per code
 
 
@@ -188,7 +188,9 @@ def prepare(volume: Volume, params: RenderParams, backend: str = "numba", region
 
 def _gradient_stage(sc: _Scope, exact: bool):
     """(grad, codes, Stage): the region's float32 gradient [nz, ny, nx, 3] where the exact
-    shading path needs it, else its quantised codes; both None without shading."""
+    shading path needs it, else its quantised gradients (pre-classification: the direction
+    codes, ``normals.Quantised``; post: the packed gradients, ``normals.Packed``); both None
+    without shading."""
     p = sc.params
     if not (sc.composite and p.shading):
         why = "shading off" if sc.composite else f"mode {p.mode} needs no gradient"
@@ -198,10 +200,13 @@ def _gradient_stage(sc: _Scope, exact: bool):
         grad, status = _cached(sc.volume, ("gradient", p.gradient, sc.rkey),
                                lambda: _region_gradient(sc.volume, sc.start, sc.stop, p.gradient))
         return grad, None, Stage("gradient", status, clock.lap(), f"{p.gradient} differences (shading on, exact normals)")
-    codes, status = _cached(sc.volume, ("normals", p.gradient, sc.rkey, sc.backend),
-                            lambda: normals_stage.encode_region(sc.volume, sc.start, sc.stop, p.gradient, sc.backend))
-    return None, codes, Stage("gradient", status, clock.lap(), f"{p.gradient} differences, quantised "
-                              f"({normals_stage.CODES} directions, 256 lengths, 3 bytes per voxel)")
+    packed = p.classification == "post"
+    codes, status = _cached(sc.volume, ("normals", p.gradient, sc.rkey, sc.backend, packed),
+                            lambda: normals_stage.encode_region(sc.volume, sc.start, sc.stop, p.gradient, sc.backend,
+                                                                packed))
+    what = ("packed (a shared exponent, three 9-bit mantissas), 4 bytes per voxel" if packed
+            else f"{normals_stage.CODES} directions, 2 bytes per voxel")
+    return None, codes, Stage("gradient", status, clock.lap(), f"{p.gradient} differences, quantised ({what})")
 
 
 def _classify_stage(sc: _Scope, tf: TransferFunction | None, per_value) -> tuple[_Classes, Stage]:
@@ -247,7 +252,7 @@ def _shade_stage(sc: _Scope, classes: _Classes, grad, codes, light, lighting):
                            lambda: np.concatenate([sc.scalar.astype(np.float32), grad], axis=-1))
         return data4, None, Stage("shade", "ran", clock.lap(), "per sample inside the warp (post-classification)")
     return sc.scalar, None, Stage("shade", "ran", clock.lap(), "per sample inside the warp (post-classification), "
-                                  "gradients rebuilt from the quantised codes")
+                                  "gradients unpacked from the quantised words")
 
 
 def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, data4: np.ndarray, codes=None,
@@ -293,21 +298,22 @@ def _frame_leaves(sc: _Scope, classes: _Classes, tree, codes, stab):
         return octree_stage.without_shortcut(tree)
     if not tree.homogeneous_fraction:
         return tree
-    flat, _ = _cached(sc.volume, ("flat-leaves", p.gradient, sc.rkey, sc.backend, tree.leaf_size),
-                      lambda: octree_stage.flat_leaves(codes.codes, tree.flag.shape, tree.leaf_size, sc.backend))
-    variant = octree_stage.shaded_leaves(tree, flat, ("flat", p.gradient))
+    flat, _ = _cached(sc.volume, ("flat-leaves", p.gradient, sc.rkey, sc.backend, tree.leaf_size, codes.flat),
+                      lambda: octree_stage.flat_leaves(codes.codes, codes.flat, tree.flag.shape, tree.leaf_size,
+                                                       sc.backend))
+    variant = octree_stage.shaded_leaves(tree, flat, ("flat", p.gradient, codes.flat))
     if classes.vtab is None:
         return variant  # post-classification: the warp shades the constant's zero gradient
-    key = tuple(float(v) for v in stab[octree_stage.FLAT])  # (ka + kd, 0): the flat code's shading
-    return octree_stage.with_constants(variant, key, lambda: _flat_constants(variant, classes, stab))
+    key = tuple(float(v) for v in stab[codes.flat])  # (ka + kd, 0): the flat code's shading
+    return octree_stage.with_constants(variant, key, lambda: _flat_constants(variant, classes, stab[codes.flat]))
 
 
-def _flat_constants(tree, classes: _Classes, stab) -> np.ndarray:
+def _flat_constants(tree, classes: _Classes, flat_shading) -> np.ndarray:
     """float32 [nbz, nby, nbx, 4]: each homogeneous leaf's value classified through the
-    per-value table and shaded as the warp shades a corner of the flat code
-    (:func:`renderer._kernels.sampling_ref.shaded_rows`)."""
+    per-value table and shaded as the warp shades a corner of the flat code, whose row of
+    the shading table is ``flat_shading`` (:func:`renderer._kernels.sampling_ref.shaded_rows`)."""
     k = np.clip(tree.leaf_min.astype(np.int64) - classes.vbase, 0, len(classes.vtab) - 1)
-    rows = shaded_rows(np.asarray(classes.vtab, dtype=np.float64)[k], stab[octree_stage.FLAT].astype(np.float64))
+    rows = shaded_rows(np.asarray(classes.vtab, dtype=np.float64)[k], flat_shading.astype(np.float64))
     return np.where((tree.flag == octree_stage.LEAF_HOMOGENEOUS)[..., None], rows.astype(np.float32), tree.hconst)
 
 

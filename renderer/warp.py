@@ -29,6 +29,9 @@ FILTERS = {"zoh": FILTER_ZOH, "trilinear": FILTER_TRILINEAR}
 #: at about the same cost per frame: docs/performance.md, ninth round).
 TILE_SHIFT = 2
 _NO_TILES = np.zeros((0, 0), np.int32)
+_NO_CODES = np.zeros((1, 1, 1), np.uint16)
+_NO_PACKED = np.zeros((1, 1, 1), np.uint32)
+_NO_SCALES = np.zeros(0, np.float64)
 
 
 @dataclass
@@ -94,8 +97,9 @@ def warp_composite(
     :class:`renderer.octree.Octree` over ``data4`` or None.  ``vtab`` float64 [V, 4]: the
     premultiplied classification of integer values ``vbase + i``, for pre-classification of
     scalar ``data4`` (C = 1) per corner; ``quant`` the :class:`renderer.normals.Quantised`
-    gradients over ``data4`` and ``stab`` float32 [N, 2] this frame's shading table per code
-    (pre-classification; post-classification rebuilds the gradients from ``quant``).  The kernel's parameters are documented in
+    direction codes over ``data4`` and ``stab`` float32 [N, 2] this frame's shading table per
+    code (pre-classification), or the :class:`renderer.normals.Packed` gradients
+    (post-classification interpolates them).  The kernel's parameters are documented in
     :func:`renderer._kernels.raycast.warp_composite`.  ``acc_dtype``: float32 for images;
     float64 where single samples are measured (renderer.accuracy).
     """
@@ -112,21 +116,21 @@ def warp_composite(
     t = tree if use_tree else disabled()
     vtab = np.zeros((0, 4), np.float64) if vtab is None else vtab
     grey = bool(vtab.shape[0]) and bool((vtab[:, 0] == vtab[:, 1]).all() and (vtab[:, 1] == vtab[:, 2]).all())
-    codes = np.zeros((1, 1, 1), np.uint16) if quant is None else quant.codes
-    mags = np.zeros((1, 1, 1), np.uint8) if quant is None else quant.mags
     stab = np.zeros((0, 2), np.float32) if stab is None else stab
-    if quant is not None and shading and mode == raycast.MODE_OVER_POST:
-        ntab, mtab = normals_stage.direction_table(), quant.length_table()
-    else:
-        ntab, mtab = np.zeros((0, 3), np.float64), np.zeros(256, np.float32)
+    codes, gpack, gscale = _NO_CODES, _NO_PACKED, _NO_SCALES
+    if isinstance(quant, normals_stage.Packed):
+        if shading and mode == raycast.MODE_OVER_POST:
+            gpack, gscale = quant.codes, quant.scales()
+    elif quant is not None:
+        codes = quant.codes
     if lut is None:
         lut = np.zeros((2, 4), dtype=np.float32)
     # The kernel reads its small tables as float64 (no conversion per corner; the float32
     # values are exact in float64, so the results are the same): converted per frame, or
-    # cached as float64 (vtab, ntab).  The shading table stays float32: it is read at
+    # cached as float64 (vtab).  The shading table stays float32: it is read at
     # random by normal code, and at 512 KB instead of 1 MB it leaves more of the cache to
     # the volume (its values are float32 either way).
-    lut, mtab = (np.ascontiguousarray(a, dtype=np.float64) for a in (lut, mtab))
+    lut = np.ascontiguousarray(lut, dtype=np.float64)
     stab = np.ascontiguousarray(stab, dtype=np.float32)
     light = np.zeros(3) if light is None else np.asarray(light, dtype=np.float64)
     ka, kd, ks, sh = (0.0, 0.0, 0.0, 1.0) if lighting is None else (lighting.ka, lighting.kd, lighting.ks, lighting.shininess)
@@ -138,7 +142,7 @@ def warp_composite(
             readonly(data4), np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
             geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
             int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase), grey,
-            codes, mags, ntab, mtab, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
+            codes, gpack, gscale, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
             use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.leaf_dist,
             t.leaf_box, TILE_SHIFT, tile_lo, tile_hi, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts,

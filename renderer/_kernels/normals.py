@@ -1,11 +1,19 @@
-"""Numba kernels of the quantised normals: octahedral encoding and the per-frame table.
+"""Numba kernels of the quantised gradients: octahedral direction codes with the per-frame
+table, and packed gradients.
 
-A gradient g is encoded as the unit normal N = -g / |g| on the octahedron
-|x| + |y| + |z| = 1, unfolded onto the square [-1, 1]^2 and rounded to a ``Q x Q`` grid:
-``code = iu * Q + iv``, plus its length on a log scale: ``mag = 1 + round((log2 |g| -
-lg_min) * MAG_STEPS / MAG_OCTAVES)`` clamped to [1, 255] (``lg_min`` = log2 of the smallest
-length kept, per volume).  A vanishing gradient (|g|^2 < 1e-20, the same test as the exact
-shading) gets the reserved code ``FLAT`` and length code 0.  The plain-numpy twin is
+Direction codes (pre-classified shading, through the per-frame table of the codes): a
+gradient g is encoded as the unit normal N = -g / |g| on the octahedron |x| + |y| + |z| = 1,
+unfolded onto the square [-1, 1]^2 and rounded to a ``Q x Q`` grid: ``code = iu * Q + iv``.
+A vanishing gradient (|g|^2 < 1e-20, the same test as the exact shading) gets the reserved
+code ``FLAT``.
+
+Packed gradients (post-classified shading, which interpolates the gradient itself): one
+uint32 per voxel, a shared exponent and three mantissas, as RGB9E5 packs colours.  Bits
+27-31 hold ``e``, bits 18-26, 9-17 and 0-8 the mantissas ``m + 255`` of gx, gy, gz, and the
+gradient is ``m * 2**(k0 + e)`` per component (``k0`` per volume: :func:`pack_one`).  It
+decodes with a shift, a mask and one multiply per component, where the direction codes
+took a load from a 1.5 MB table (docs/performance.md, sixteenth round).  A vanishing
+gradient is ``PACK_FLAT`` (e = 0, every mantissa 0).  The plain-numpy twin is
 ``normals_ref``.
 """
 
@@ -22,8 +30,9 @@ from .shading import power
 Q = 255  # grid points per axis of the unfolded octahedron
 FLAT = 65535  # code of a vanishing gradient
 CODES = 65536  # size of the per-frame table (codes Q*Q .. FLAT-1 are unused)
-MAG_OCTAVES = 16.0  # lengths kept: [2**lg_min, 2**(lg_min + 16)]
-MAG_STEPS = 254  # length codes 1..255 over those octaves (about 4.5 % apart)
+PACK_EXPONENTS = 32  # e in [0, 32): 5 bits
+PACK_MANT = 255  # |m| <= 255: 9 bits with the offset
+PACK_FLAT = (PACK_MANT << 18) | (PACK_MANT << 9) | PACK_MANT  # e = 0, mantissas 0
 
 
 @njit(inline="always")
@@ -48,18 +57,45 @@ def encode_one(gx, gy, gz):
 
 
 @njit(inline="always")
-def magnitude_code(gx, gy, gz, lg_min):
+def _mantissa(c, scale):
+    return np.int64(np.rint(c * scale))
+
+
+@njit(inline="always")
+def _clamp(m):
+    return -PACK_MANT if m < -PACK_MANT else (PACK_MANT if m > PACK_MANT else m)
+
+
+@njit(inline="always")
+def pack_one(gx, gy, gz, k0):
+    """The packed word of the gradient (gx, gy, gz) (float64) for the volume's lowest
+    exponent ``k0``: the smallest k >= k0 with every |g_c| / 2**k rounding to at most 255,
+    which leaves the largest component 8 bits (128 <= |m| <= 255) unless k is held at k0."""
     g2 = gx * gx + gy * gy + gz * gz
     if g2 < 1e-20:
-        return 0
-    m = 1 + int(math.floor((0.5 * math.log2(g2) - lg_min) * (MAG_STEPS / MAG_OCTAVES) + 0.5))
-    return 1 if m < 1 else (255 if m > 255 else m)
+        return PACK_FLAT
+    m = max(abs(gx), abs(gy), abs(gz))
+    k = math.frexp(m)[1] - 8  # m / 2**k in [128, 256)
+    if k < k0:
+        k = k0
+    if k > k0 + PACK_EXPONENTS - 1:
+        k = k0 + PACK_EXPONENTS - 1
+    s = math.ldexp(1.0, -k)
+    mx, my, mz = _mantissa(gx, s), _mantissa(gy, s), _mantissa(gz, s)
+    if max(abs(mx), abs(my), abs(mz)) > PACK_MANT and k < k0 + PACK_EXPONENTS - 1:
+        k += 1  # 255.5 <= m / 2**k rounded up to 256
+        s = math.ldexp(1.0, -k)
+        mx, my, mz = _mantissa(gx, s), _mantissa(gy, s), _mantissa(gz, s)
+    mx, my, mz = _clamp(mx), _clamp(my), _clamp(mz)
+    if mx == 0 and my == 0 and mz == 0:
+        return PACK_FLAT
+    return ((k - k0) << 27) | ((mx + PACK_MANT) << 18) | ((my + PACK_MANT) << 9) | (mz + PACK_MANT)
 
 
 @threaded
-def encode(grad, lg_min, out, mag, part=0, nparts=1):
-    """out[z, y, x] uint16 = direction code, mag[z, y, x] uint8 = length code of
-    grad[z, y, x, :] (gx, gy, gz), for this part's share of the slices z (``span``)."""
+def encode(grad, out, part=0, nparts=1):
+    """out[z, y, x] uint16 = direction code of grad[z, y, x, :] (gx, gy, gz), for this
+    part's share of the slices z (``span``)."""
     nz, ny, nx = out.shape
     z0, z1 = span(nz, part, nparts)
     for z in range(z0, z1):
@@ -68,7 +104,19 @@ def encode(grad, lg_min, out, mag, part=0, nparts=1):
                 # float64 like the twin: integer data put exact rounding ties on the grid
                 gx, gy, gz = np.float64(grad[z, y, x, 0]), np.float64(grad[z, y, x, 1]), np.float64(grad[z, y, x, 2])
                 out[z, y, x] = encode_one(gx, gy, gz)
-                mag[z, y, x] = magnitude_code(gx, gy, gz, lg_min)
+
+
+@threaded
+def encode_packed(grad, k0, out, part=0, nparts=1):
+    """out[z, y, x] uint32 = packed word (:func:`pack_one`) of grad[z, y, x, :], for this
+    part's share of the slices z."""
+    nz, ny, nx = out.shape
+    z0, z1 = span(nz, part, nparts)
+    for z in range(z0, z1):
+        for y in range(ny):
+            for x in range(nx):
+                gx, gy, gz = np.float64(grad[z, y, x, 0]), np.float64(grad[z, y, x, 1]), np.float64(grad[z, y, x, 2])
+                out[z, y, x] = pack_one(gx, gy, gz, k0)
 
 
 # The per-frame table stays a parfor: as a ``threaded`` plain function it was slower per
@@ -88,4 +136,4 @@ def shading_table(directions, light, ka, kd, ks, shininess, out):
     out[FLAT, 1] = 0.0
 
 
-follow_sources(encode, shading_table)
+follow_sources(encode, encode_packed, shading_table)

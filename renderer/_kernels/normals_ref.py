@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .normals import FLAT, MAG_OCTAVES, MAG_STEPS, Q
+from .normals import FLAT, PACK_EXPONENTS, PACK_FLAT, PACK_MANT, Q
 
 
 def _sign(v):
     return np.where(v >= 0.0, 1.0, -1.0)
 
 
-def encode(grad, lg_min, out, mag):
+def encode(grad, out):
     g = grad.astype(np.float64)
     g2 = (g * g).sum(-1)
     n = -g
@@ -23,9 +23,28 @@ def encode(grad, lg_min, out, mag):
     iu = np.floor((u * 0.5 + 0.5) * (Q - 1) + 0.5).astype(np.int64)
     iv = np.floor((v * 0.5 + 0.5) * (Q - 1) + 0.5).astype(np.int64)
     out[...] = np.where(g2 < 1e-20, FLAT, iu * Q + iv).astype(np.uint16)
-    with np.errstate(divide="ignore"):
-        m = 1 + np.floor((0.5 * np.log2(np.where(g2 < 1e-20, 1.0, g2)) - lg_min) * (MAG_STEPS / MAG_OCTAVES) + 0.5)
-    mag[...] = np.where(g2 < 1e-20, 0, np.clip(m, 1, 255)).astype(np.uint8)
+
+
+def encode_packed(grad, k0, out):
+    g = grad.astype(np.float64)
+    flat = (g * g).sum(-1) < 1e-20
+    top = k0 + PACK_EXPONENTS - 1
+    m = np.abs(g).max(-1)
+    k = np.clip(np.frexp(m)[1].astype(np.int64) - 8, k0, top)
+    mant = np.rint(g * np.ldexp(1.0, -k)[..., None]).astype(np.int64)
+    over = (np.abs(mant).max(-1) > PACK_MANT) & (k < top)
+    k = np.where(over, k + 1, k)
+    mant = np.clip(np.rint(g * np.ldexp(1.0, -k)[..., None]).astype(np.int64), -PACK_MANT, PACK_MANT)
+    word = ((k - k0) << 27) | ((mant[..., 0] + PACK_MANT) << 18) | ((mant[..., 1] + PACK_MANT) << 9) | (mant[..., 2] + PACK_MANT)
+    out[...] = np.where(flat | (mant == 0).all(-1), PACK_FLAT, word).astype(np.uint32)
+
+
+def unpack(words, scales):
+    """The gradients float64 [..., 3] of packed words (uint32 [...]); ``scales`` float64
+    [32] the weight of a mantissa per exponent (``renderer.normals.Packed.scales``)."""
+    w = np.asarray(words, dtype=np.int64)
+    scale = np.asarray(scales, dtype=np.float64)[w >> 27]
+    return np.stack([(((w >> sh) & 511) - PACK_MANT) * scale for sh in (18, 9, 0)], axis=-1)
 
 
 def decode(codes):

@@ -137,7 +137,7 @@ def leaf_levels(flag, dims, off, bits, count, node):
 def flat_leaves(codes, bsize, code, out):
     """``out`` bool [nbz, nby, nbx]: every voxel of the leaf's read footprint (as
     :func:`leaf_minmax`'s: its voxels and the next plane along each axis) has normal code
-    ``code`` in ``codes`` uint16 [nz, ny, nx]."""
+    ``code`` in ``codes`` [nz, ny, nx] (any integer dtype)."""
     nz, ny, nx = codes.shape
     nbz, nby, nbx = out.shape
     for bz in range(nbz):

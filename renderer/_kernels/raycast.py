@@ -40,8 +40,8 @@ Data and modes (``MODE_*``); the accumulator channels of ``out[row, col, :]``:
              per-frame table ``stab[code]`` = (ambient + diffuse, specular) of its
              quantised normal ``normals[z, y, x]``) -> out = (R, G, B, A) premultiplied
   OVER_POST  data = scalar [, gx, gy, gz] -> LUT (+ shading) per sample -> out as above;
-             with ``shading`` and ``ntab`` given, data is the scalar only and the gradient
-             is interpolated from the corners' quantised gradients, -ntab[code] * mtab[mag]
+             with ``shading`` and ``gscale`` given, data is the scalar only and the gradient
+             is interpolated from the corners' packed gradients ``gpack``
   MIP/MINIP  data = scalar -> out[0] = max/min, out[1] > 0 where the ray owns a voxel
   AVERAGE    data = scalar -> out[0] = sum, out[1] = sample count
 ``zfirst[row, col]`` is the first owned screen z of the ray (ZNONE if none), used to merge
@@ -118,7 +118,7 @@ def _owns(s, zi0, zi1, o_sz, ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0,
 @threaded
 def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
-    filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab,
+    filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gpack, gscale, stab,
     shading, light, ka, kd, ks, shininess, ert,
     use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box,
     tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts, part, nparts,
@@ -155,11 +155,11 @@ def warp_composite(
     grey : bool
         ``vtab`` has r == g == b in every row: zero-order hold reads one colour channel (the
         trilinear blend takes all four in one set of SIMD lanes either way).
-    normals, gmag : uint16 [nz, ny, nx], uint8 [nz, ny, nx]
-        Quantised gradient per voxel of ``data``: direction code and log-scale length code.
-    ntab, mtab : float64 [N, 3], float64 [256]
-        Gradient direction per code (the negated unit normal) and length per length code;
-        N = 0 unless post-classified shading uses them.
+    normals : uint16 [nz, ny, nx]
+        Quantised normal (direction code) per voxel of ``data``, for pre-classified shading.
+    gpack, gscale : uint32 [nz, ny, nx], float64 [32]
+        Packed gradient per voxel of ``data`` and the weight of a mantissa per exponent
+        (``renderer._kernels.normals``); gscale empty unless post-classified shading uses them.
     stab : float32 [N, 2]
         This frame's shading table per direction code (pre-classified shading per corner);
         N = 0 unless used.
@@ -219,7 +219,7 @@ def warp_composite(
         shading = False
     elif mode == MODE_OVER_PRE and ch == 1:
         table_mode = 1
-    elif mode == MODE_OVER_POST and shading and ntab.shape[0] > 0:
+    elif mode == MODE_OVER_POST and shading and gscale.shape[0] > 0:
         table_mode = 2
     shade_corners = table_mode == 1 and shading
     composite = not PROJECTION
@@ -383,7 +383,7 @@ def warp_composite(
                     else:
                         rz_ = s - o_s[2]
                         b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
-                                                vtab, vbase, stab, normals, gmag, ntab, mtab,
+                                                vtab, vbase, stab, normals, gpack, gscale,
                                                 table_mode, shade_corners, grey, lut, lut_lo, lut_scale, clear)
                     if mode == MODE_OVER_PRE and not PROJECTION:
                         if b3 <= 0.0:

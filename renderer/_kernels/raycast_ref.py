@@ -17,14 +17,14 @@ from .sampling_ref import corner_reader, sample_points
 
 
 def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z, filt, mode,
-                   lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gmag, ntab, mtab, stab, shading, light, ka, kd, ks, shininess, ert,
+                   lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gpack, gscale, stab, shading, light, ka, kd, ks, shininess, ert,
                    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box,
                    tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts):
     """The octree and tile arguments and ``grey`` are accepted and ignored: this twin never skips and
     always blends every channel, so it is also the reference the accelerated kernel is held to.
     It renders the whole window in one call (``renderer.threads.run``), so it has no
     ``part, nparts``."""
-    corner = corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, stab)
+    corner = corner_reader(data, mode, shading, vtab, vbase, normals, gpack, gscale, stab)
     rows, cols = out.shape[:2]
     sy, sx = np.mgrid[row0:row0 + rows, col0:col0 + cols]
     acc = np.zeros((rows, cols, 4))

@@ -3,7 +3,7 @@
 One sample of ``data[z, y, x, C]`` at a data index (px, py, pz) (clamp-to-edge), returned as
 4 float64 channels: stored channels, integer scalars classified per corner through a
 per-value table (and shaded per corner through the frame's table of normal codes), or the
-scalar plus the gradient rebuilt from its quantised codes (see :func:`sample`).  Every path
+scalar plus the gradient unpacked from its packed words (see :func:`sample`).  Every path
 blends the 8 corners in the same order of operations (:func:`_tri`), so they agree bit for
 bit where they compute the same thing.  The plain-numpy twin is ``sampling_ref``.
 """
@@ -105,11 +105,14 @@ def _corner_r(vtab, stab, normals, shade, k, z, y, x):
 
 
 @helper
-def _gradient(ntab, mtab, normals, gmag, z, y, x):
-    """The gradient rebuilt from voxel (z, y, x)'s direction and length codes."""
-    n = normals[z, y, x]
-    m = np.float64(mtab[gmag[z, y, x]])
-    return np.float64(ntab[n, 0]) * m, np.float64(ntab[n, 1]) * m, np.float64(ntab[n, 2]) * m
+def _unpack(gpack, gscale, z, y, x):
+    """The gradient of voxel (z, y, x) from its packed word (``renderer._kernels.normals``):
+    each 9-bit mantissa less its offset 255, times ``gscale`` of the word's exponent."""
+    w = gpack[z, y, x]
+    s = gscale[w >> np.uint32(27)]
+    return (np.float64(np.int32((w >> np.uint32(18)) & np.uint32(511)) - np.int32(255)) * s,
+            np.float64(np.int32((w >> np.uint32(9)) & np.uint32(511)) - np.int32(255)) * s,
+            np.float64(np.int32(w & np.uint32(511)) - np.int32(255)) * s)
 
 
 @helper
@@ -122,14 +125,14 @@ def _tri_ch(data, c, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
 
 
 @njit(inline="always")
-def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gmag, ntab, mtab,
+def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gpack, gscale,
            table_mode, shade_corners, grey, lut, lut_lo, lut_scale, lazy):
     """Sample data[z, y, x, :] at data index (px, py, pz); returns 4 float64 channels.
 
     ``table_mode`` 0: ``ch`` (1 or 4) channels as stored; 1: the 4 premultiplied channels of
     integer scalars classified per corner through ``vtab`` (shaded per corner if
-    ``shade_corners``); 2: the scalar and the interpolated gradient of the corners'
-    quantised gradients (direction ``ntab[normals]``, length ``mtab[gmag]``).
+    ``shade_corners``); 2: the scalar and the interpolated gradient of the corners' packed
+    gradients (``gpack`` uint32 words, ``gscale`` float64 [32] the weight per exponent).
 
     Trilinear samples blend the 4 channels of each corner together, in SIMD lanes
     (:mod:`renderer._kernels.lanes`), bit for bit the scalar ``_tri`` per channel.  ``grey``
@@ -162,7 +165,7 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gmag, ntab, m
             return r, g, b, a
         v0 = np.float64(data[iz, iy, ix, 0])
         if table_mode == 2:
-            gx_, gy_, gz_ = _gradient(ntab, mtab, normals, gmag, iz, iy, ix)
+            gx_, gy_, gz_ = _unpack(gpack, gscale, iz, iy, ix)
             return v0, gx_, gy_, gz_
         if ch == 4:
             return v0, np.float64(data[iz, iy, ix, 1]), np.float64(data[iz, iy, ix, 2]), np.float64(data[iz, iy, ix, 3])
@@ -206,14 +209,14 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gmag, ntab, m
             return v0, 0.0, 0.0, 0.0
         if lazy and lut_rgba(lut, lut_lo, lut_scale, v0)[3] <= 0.0:
             return v0, 0.0, 0.0, 0.0
-        ux000, uy000, uz000 = _gradient(ntab, mtab, normals, gmag, z0, y0, x0)
-        ux001, uy001, uz001 = _gradient(ntab, mtab, normals, gmag, z0, y0, x1)
-        ux010, uy010, uz010 = _gradient(ntab, mtab, normals, gmag, z0, y1, x0)
-        ux011, uy011, uz011 = _gradient(ntab, mtab, normals, gmag, z0, y1, x1)
-        ux100, uy100, uz100 = _gradient(ntab, mtab, normals, gmag, z1, y0, x0)
-        ux101, uy101, uz101 = _gradient(ntab, mtab, normals, gmag, z1, y0, x1)
-        ux110, uy110, uz110 = _gradient(ntab, mtab, normals, gmag, z1, y1, x0)
-        ux111, uy111, uz111 = _gradient(ntab, mtab, normals, gmag, z1, y1, x1)
+        ux000, uy000, uz000 = _unpack(gpack, gscale, z0, y0, x0)
+        ux001, uy001, uz001 = _unpack(gpack, gscale, z0, y0, x1)
+        ux010, uy010, uz010 = _unpack(gpack, gscale, z0, y1, x0)
+        ux011, uy011, uz011 = _unpack(gpack, gscale, z0, y1, x1)
+        ux100, uy100, uz100 = _unpack(gpack, gscale, z1, y0, x0)
+        ux101, uy101, uz101 = _unpack(gpack, gscale, z1, y0, x1)
+        ux110, uy110, uz110 = _unpack(gpack, gscale, z1, y1, x0)
+        ux111, uy111, uz111 = _unpack(gpack, gscale, z1, y1, x1)
         return (
             v0,
             _tri(ux000, ux001, ux010, ux011, ux100, ux101, ux110, ux111, gx, fx, w00, w01, w10, w11),

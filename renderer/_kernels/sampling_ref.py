@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .raycast import MODE_OVER_POST, MODE_OVER_PRE
+from .normals_ref import unpack
 from .sampling import FILTER_ZOH
 
 
@@ -45,7 +46,7 @@ def shaded_rows(rgba, st):
     return np.concatenate([np.minimum(rgba[..., :3] * st[..., :1] + a * st[..., 1:2], a), a], axis=-1)
 
 
-def corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, stab):
+def corner_reader(data, mode, shading, vtab, vbase, normals, gpack, gscale, stab):
     """The per-corner read of the kernel's table modes (see raycast.sample), or None."""
     if mode == MODE_OVER_PRE and data.shape[3] == 1:
         vt = vtab.astype(np.float64)
@@ -56,11 +57,10 @@ def corner_reader(data, mode, shading, vtab, vbase, normals, gmag, ntab, mtab, s
                 rgba = shaded_rows(rgba, stab.astype(np.float64)[normals[iz, iy, ix]])
             return rgba
         return pre
-    if mode == MODE_OVER_POST and shading and ntab.shape[0] > 0:
+    if mode == MODE_OVER_POST and shading and gscale.shape[0] > 0:
         d = data.astype(np.float64)
 
         def post(iz, iy, ix):
-            g = ntab.astype(np.float64)[normals[iz, iy, ix]] * mtab.astype(np.float64)[gmag[iz, iy, ix]][:, None]
-            return np.concatenate([d[iz, iy, ix, :1], g], axis=-1)
+            return np.concatenate([d[iz, iy, ix, :1], unpack(gpack[iz, iy, ix], gscale)], axis=-1)
         return post
     return None

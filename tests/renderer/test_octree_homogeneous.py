@@ -64,18 +64,21 @@ def test_a_run_over_homogeneous_leaves_holds_one_constant(rng, kind, monkeypatch
     assert spans > 0  # runs over several leaves happen
 
 
-def test_flat_leaves_follow_their_definition(rng):
-    """Leaves whose read footprint holds the vanishing-gradient code only, both backends."""
-    from renderer._kernels.normals import FLAT
+@pytest.mark.parametrize("packed", [False, True], ids=["codes", "packed"])
+def test_flat_leaves_follow_their_definition(rng, packed):
+    """Leaves whose read footprint holds the vanishing gradient's code only (direction codes
+    or packed gradients), both backends."""
+    from renderer._kernels.normals import FLAT, PACK_FLAT
 
-    codes = np.full((19, 22, 13), FLAT, np.uint16)
+    flat = PACK_FLAT if packed else FLAT
+    codes = np.full((19, 22, 13), flat, np.uint32 if packed else np.uint16)
     codes[rng.random(codes.shape) < 0.01] = 7
     nb = (5, 6, 4)
-    want = np.array([[[(codes[z * 4:z * 4 + 5, y * 4:y * 4 + 5, x * 4:x * 4 + 5] == FLAT).all() for x in range(nb[2])]
+    want = np.array([[[(codes[z * 4:z * 4 + 5, y * 4:y * 4 + 5, x * 4:x * 4 + 5] == flat).all() for x in range(nb[2])]
                       for y in range(nb[1])] for z in range(nb[0])])
     assert want.any() and not want.all()
     for backend in ("numba", "numpy"):
-        assert np.array_equal(octree.flat_leaves(codes, nb, 4, backend), want), backend
+        assert np.array_equal(octree.flat_leaves(codes, flat, nb, 4, backend), want), backend
 
 
 @pytest.mark.parametrize("kind", [dict(classification="pre"), dict(classification="post"),

@@ -19,9 +19,9 @@ from renderer._kernels.shading import lut_rgba
 
 
 @njit
-def _sample(data, p, ch, vtab, vbase, stab, normals, gmag, ntab, mtab, table_mode, shade, lut, lut_lo,
+def _sample(data, p, ch, vtab, vbase, stab, normals, gpack, gscale, table_mode, shade, lut, lut_lo,
             lut_scale, lazy):
-    r = sample(data, p[0], p[1], p[2], FILTER_TRILINEAR, ch, vtab, vbase, stab, normals, gmag, ntab, mtab,
+    r = sample(data, p[0], p[1], p[2], FILTER_TRILINEAR, ch, vtab, vbase, stab, normals, gpack, gscale,
                table_mode, shade, False, lut, lut_lo, lut_scale, lazy)
     return np.array([r[0], r[1], r[2], r[3]])
 
@@ -35,12 +35,12 @@ def _points(rng, shape, n):
 
 
 def _codes(rng, shape, n_codes):
+    """Random direction codes below ``n_codes`` and random packed gradients (any exponent
+    and mantissas) with their weights per exponent."""
     normals = rng.integers(0, n_codes, shape).astype(np.uint16)
-    gmag = rng.integers(0, 256, shape).astype(np.uint8)
-    ntab = rng.normal(size=(n_codes, 3))
-    ntab /= np.linalg.norm(ntab, axis=1, keepdims=True)
-    mtab = np.linspace(0.0, 3.0, 256)
-    return normals, gmag, ntab, mtab
+    gpack = rng.integers(0, 2**32, shape, dtype=np.uint64).astype(np.uint32)
+    gscale = np.ldexp(1.0, np.arange(32) - 24)
+    return normals, gpack, gscale
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -52,11 +52,11 @@ def test_lazy_pre_shaded_matches_eager(seed):
     alpha = np.where(rng.random(40) < 0.85, 0.0, rng.random(40)).astype(np.float32)
     vtab = np.column_stack([rng.random((40, 3)) * alpha[:, None], alpha]).astype(np.float32)
     stab = rng.random((64, 2)).astype(np.float32)
-    normals, gmag, ntab, mtab = _codes(rng, shape, 64)
+    normals, gpack, gscale = _codes(rng, shape, 64)
     lut = np.zeros((2, 4), np.float32)
     seen = [0, 0]
     for p in _points(rng, shape, 3000):
-        args = (data, p, 1, vtab, vbase, stab, normals, gmag, ntab, mtab, 1, True, lut, 0.0, 1.0)
+        args = (data, p, 1, vtab, vbase, stab, normals, gpack, gscale, 1, True, lut, 0.0, 1.0)
         eager, lazy = _sample(*args, False), _sample(*args, True)
         if eager[3] > 0.0:
             seen[1] += 1
@@ -75,12 +75,12 @@ def test_lazy_post_gradient_matches_eager(seed):
     lut = rng.random((64, 4)).astype(np.float32)
     lut[10:40, 3] = 0.0  # values about 16..63 are transparent
     lut_lo, lut_scale = 0.0, 63 / 100.0
-    normals, gmag, ntab, mtab = _codes(rng, shape, 64)
+    normals, gpack, gscale = _codes(rng, shape, 64)
     vtab = np.zeros((0, 4), np.float32)
     stab = np.zeros((0, 2), np.float32)
     seen = [0, 0]
     for p in _points(rng, shape, 3000):
-        args = (data, p, 1, vtab, 0, stab, normals, gmag, ntab, mtab, 2, False, lut, lut_lo, lut_scale)
+        args = (data, p, 1, vtab, 0, stab, normals, gpack, gscale, 2, False, lut, lut_lo, lut_scale)
         eager, lazy = _sample(*args, False), _sample(*args, True)
         assert lazy[0] == eager[0], p
         if lut_rgba(lut, lut_lo, lut_scale, eager[0])[3] > 0.0:

@@ -28,8 +28,8 @@ MEMORY_LIMIT = 8 << 20
 TOL = 1e-6  # renderer/bricks.py: bricks merged = the frame within 1e-6 (ert 1)
 
 #: A worker's window caches per voxel of a brick's resident box, stated from what they hold
-#: (renderer/normals.py, docs/performance.md): quantised normals 3 B/voxel when shaded, the
-#: octree's leaf statistics well under 1 B/voxel; uint8 volumes classify through a 256-row
+#: (renderer/normals.py, docs/performance.md): quantised normals 2 B/voxel when shaded
+#: (pre-classified, the test's frames), the octree's leaf statistics well under 1 B/voxel; uint8 volumes classify through a 256-row
 #: value table, no 16 B/voxel classified volume.  Plus a fixed allowance for the tables.
 CACHE_B_PER_VOXEL = {"shaded": 4.0, "unshaded": 1.0}
 CACHE_TABLES = 64 << 10
