@@ -6,8 +6,10 @@ table ``vtab`` [V, 4] (integer scalars; shaded per corner or not), or a voxel of
 [nz, ny, nx, 4] RGBA volume.  Written per channel, that is 32 scalar loads and 4 x 19
 scalar flops; numba compiles with LLVM's SLP vectorizer off, so it stays scalar.  Here each
 corner is one 256-bit load (a <4 x double>; float32 or integer rows are widened), and the
-blend is 19 vector operations on the four channels together.  (The same for the gradient
-of post-classified shading and for the LUT's interpolation took as long as the scalar code:
+blend is 19 vector operations on the four channels together.  Post-classified shading blends
+the scalar and its packed gradient (``renderer._kernels.normals``) in one set of lanes too,
+the word unpacked by vector shifts and masks.  (The LUT's interpolation, and the gradient
+while it was looked up per direction code, took as long as the scalar code:
 docs/performance.md, tenth round.)
 
 Every lane does exactly the scalar operations of :func:`tri` in the same order (no
@@ -74,6 +76,13 @@ class _Vec:
         if aryty.dtype.signed:
             return self.b.sitofp(vec, self.v4)
         return self.b.uitofp(vec, self.v4)
+
+    def item(self, aryty, aryval, *index):
+        """Element ``index`` of an array, as stored (no conversion)."""
+        ary = self.context.make_array(aryty)(self.context, self.b, aryval)
+        shape, strides = cgutils.unpack_tuple(self.b, ary.shape), cgutils.unpack_tuple(self.b, ary.strides)
+        return self.b.load(cgutils.get_item_pointer2(self.context, self.b, ary.data, shape, strides, aryty.layout,
+                                                     list(index)))
 
     def splat(self, x):
         u = self.b.insert_element(ir.Constant(self.v4, ir.Undefined), x, ir.Constant(self.i32, 0))
@@ -162,6 +171,47 @@ def _blend_shaded_rows(typingctx, tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f
     return sig, codegen
 
 
+def _packed(tab):
+    return isinstance(tab, types.Array) and tab.ndim == 3 and tab.dtype == types.uint32
+
+
+@intrinsic
+def _blend_packed(typingctx, data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
+    if not (_table(data, 4) and _packed(gpack) and _table(gscale, 1) and gscale.dtype == types.float64):
+        return None
+    sig = types.UniTuple(types.float64, 4)(data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
+
+    def codegen(context, builder, signature, args):
+        v = _Vec(context, builder)
+        i32, i64 = v.i32, ir.IntType(64)
+        v4i = ir.VectorType(i32, 4)
+        shifts = ir.Constant(v4i, [0, 18, 9, 0])
+        masks = ir.Constant(v4i, [0, 511, 511, 511])
+        offsets = ir.Constant(v4i, [0, 255, 255, 255])
+        z, y, x = ((_intp(context, builder, signature, args, i), _intp(context, builder, signature, args, i + 1))
+                   for i in (3, 5, 7))
+        zero = context.get_constant(types.intp, 0)
+        dty = signature.args[0].dtype
+        corners = []
+        for i in (0, 1):
+            for j in (0, 1):
+                for k in (0, 1):
+                    val = context.cast(builder, v.item(signature.args[0], args[0], z[i], y[j], x[k], zero), dty,
+                                       types.float64)
+                    w = v.item(signature.args[1], args[1], z[i], y[j], x[k])
+                    e = builder.zext(builder.lshr(w, ir.Constant(i32, 27)), i64)
+                    scale = v.item(signature.args[2], args[2], e)
+                    wv = builder.shuffle_vector(builder.insert_element(ir.Constant(v4i, ir.Undefined), w,
+                                                                       ir.Constant(i32, 0)),
+                                                ir.Constant(v4i, ir.Undefined), ir.Constant(v4i, [0] * 4))
+                    m = builder.sub(builder.and_(builder.lshr(wv, shifts), masks), offsets)
+                    g = builder.fmul(builder.sitofp(m, v.v4), v.splat(scale))
+                    corners.append(builder.insert_element(g, val, ir.Constant(i32, 0)))
+        return v.tuple4(signature, v.blend(corners, *args[9:15]))
+
+    return sig, codegen
+
+
 def _py_blend_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
     """``blend_rows``: (c0, c1, c2, c3) float64, channels 0-3 of the rows k0..k7 of ``tab``
     [V, C >= 4] (the 8 corners' table rows, in corner order) blended with the weights."""
@@ -193,9 +243,23 @@ def _py_blend_shaded_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f
     return tuple(float(c) for c in tri(*corners, gx, fx, w00, w01, w10, w11))
 
 
+def _py_blend_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
+    """``blend_packed``: (v, gx, gy, gz) float64, the scalar ``data[z, y, x, 0]`` and the
+    gradient unpacked from ``gpack[z, y, x]`` (uint32 words, ``gscale`` float64 [32] the
+    weight per exponent: renderer._kernels.normals) of the 8 corners, blended together."""
+    rows = []
+    for z in (z0, z1):
+        for y in (y0, y1):
+            for x in (x0, x1):
+                w = int(gpack[z, y, x])
+                s = float(gscale[w >> 27])
+                rows.append(np.array([float(data[z, y, x, 0])] + [float(((w >> sh) & 511) - 255) * s for sh in (18, 9, 0)]))
+    return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
+
+
 if config.DISABLE_JIT:
     blend_rows, blend_voxels = _py_blend_rows, _py_blend_voxels
-    blend_shaded_rows = _py_blend_shaded_rows
+    blend_shaded_rows, blend_packed = _py_blend_shaded_rows, _py_blend_packed
 else:
     blend_rows, blend_voxels = _blend_rows, _blend_voxels
-    blend_shaded_rows = _blend_shaded_rows
+    blend_shaded_rows, blend_packed = _blend_shaded_rows, _blend_packed

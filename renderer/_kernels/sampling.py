@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from . import helper
-from .lanes import blend_rows, blend_shaded_rows, blend_voxels, tri
+from .lanes import blend_packed, blend_rows, blend_shaded_rows, blend_voxels, tri
 from .shading import lut_rgba
 
 FILTER_ZOH = 0
@@ -134,8 +134,9 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gpack, gscale
     ``shade_corners``); 2: the scalar and the interpolated gradient of the corners' packed
     gradients (``gpack`` uint32 words, ``gscale`` float64 [32] the weight per exponent).
 
-    Trilinear samples blend the 4 channels of each corner together, in SIMD lanes
-    (:mod:`renderer._kernels.lanes`), bit for bit the scalar ``_tri`` per channel.  ``grey``
+    Trilinear samples blend the 4 channels of each corner together (table mode 2: the scalar
+    and the 3 gradient components), in SIMD lanes (:mod:`renderer._kernels.lanes`), bit for
+    bit the scalar ``_tri`` per channel.  ``grey``
     (zero-order hold in table mode 1, a table with r == g == b in every row): only the red
     channel is read and returned three times.
 
@@ -203,24 +204,12 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gpack, gscale
             np.float64(stab[n000, 1]), np.float64(stab[n001, 1]), np.float64(stab[n010, 1]), np.float64(stab[n011, 1]),
             np.float64(stab[n100, 1]), np.float64(stab[n101, 1]), np.float64(stab[n110, 1]), np.float64(stab[n111, 1]),
             gx, fx, w00, w01, w10, w11)
-    if ch == 1 or table_mode == 2:
-        v0 = _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
-        if table_mode != 2:
-            return v0, 0.0, 0.0, 0.0
-        if lazy and lut_rgba(lut, lut_lo, lut_scale, v0)[3] <= 0.0:
-            return v0, 0.0, 0.0, 0.0
-        ux000, uy000, uz000 = _unpack(gpack, gscale, z0, y0, x0)
-        ux001, uy001, uz001 = _unpack(gpack, gscale, z0, y0, x1)
-        ux010, uy010, uz010 = _unpack(gpack, gscale, z0, y1, x0)
-        ux011, uy011, uz011 = _unpack(gpack, gscale, z0, y1, x1)
-        ux100, uy100, uz100 = _unpack(gpack, gscale, z1, y0, x0)
-        ux101, uy101, uz101 = _unpack(gpack, gscale, z1, y0, x1)
-        ux110, uy110, uz110 = _unpack(gpack, gscale, z1, y1, x0)
-        ux111, uy111, uz111 = _unpack(gpack, gscale, z1, y1, x1)
-        return (
-            v0,
-            _tri(ux000, ux001, ux010, ux011, ux100, ux101, ux110, ux111, gx, fx, w00, w01, w10, w11),
-            _tri(uy000, uy001, uy010, uy011, uy100, uy101, uy110, uy111, gx, fx, w00, w01, w10, w11),
-            _tri(uz000, uz001, uz010, uz011, uz100, uz101, uz110, uz111, gx, fx, w00, w01, w10, w11),
-        )
+    if table_mode == 2:
+        if lazy:
+            v0 = _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
+            if lut_rgba(lut, lut_lo, lut_scale, v0)[3] <= 0.0:
+                return v0, 0.0, 0.0, 0.0
+        return blend_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
+    if ch == 1:
+        return _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11), 0.0, 0.0, 0.0
     return blend_voxels(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)

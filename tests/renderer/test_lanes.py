@@ -13,7 +13,7 @@ import pytest
 from numba import config, njit
 
 from renderer._kernels import lanes
-from renderer._kernels.sampling import _tri
+from renderer._kernels.sampling import _tri, _tri_ch, _unpack
 
 pytestmark = pytest.mark.skipif(config.DISABLE_JIT, reason="compares the JIT lanes with the scalar numba blend")
 
@@ -76,6 +76,31 @@ def _lane_voxels(data, z0, z1, y0, y1, x0, x1, w):
     return np.array([r[0], r[1], r[2], r[3]])
 
 
+@njit
+def _scalar_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, w):
+    """The scalar path the lanes replaced: the scalar blended, then each corner unpacked and
+    the three gradient components blended one by one."""
+    g = np.empty((8, 3))
+    i = 0
+    for z in (z0, z1):
+        for y in (y0, y1):
+            for x in (x0, x1):
+                g[i, 0], g[i, 1], g[i, 2] = _unpack(gpack, gscale, z, y, x)
+                i += 1
+    out = np.empty(4)
+    out[0] = _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, w[0], w[1], w[2], w[3], w[4], w[5])
+    for c in range(3):
+        out[c + 1] = _tri(g[0, c], g[1, c], g[2, c], g[3, c], g[4, c], g[5, c], g[6, c], g[7, c],
+                          w[0], w[1], w[2], w[3], w[4], w[5])
+    return out
+
+
+@njit
+def _lane_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, w):
+    r = lanes.blend_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, w[0], w[1], w[2], w[3], w[4], w[5])
+    return np.array([r[0], r[1], r[2], r[3]])
+
+
 def _weights(rng):
     fx, fy, fz = rng.random(3)
     return np.array([1.0 - fx, fx, (1.0 - fy) * (1.0 - fz), fy * (1.0 - fz), (1.0 - fy) * fz, fy * fz])
@@ -128,6 +153,25 @@ def test_blend_voxels_is_the_scalar_blend_bit_for_bit(dtype):
         got = _lane_voxels(data, *idx, w)
         assert np.array_equal(got, _scalar_voxels(data, *idx, w))
         assert np.array_equal(got, np.array(lanes._py_blend_voxels(data, *idx, *w)))
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
+def test_blend_packed_is_the_scalar_blend_bit_for_bit(dtype):
+    """Scalar and packed gradient in one set of lanes, against the scalar blends of each;
+    any word (every exponent, every 9-bit mantissa), and a brick's strided view of the data."""
+    rng = np.random.default_rng(6)
+    wide = (rng.random((6, 7, 9, 2)) * 250).astype(dtype)
+    gpack = rng.integers(0, 2**32, (6, 7, 8), dtype=np.uint64).astype(np.uint32)
+    gscale = np.ldexp(1.0, np.arange(32) - 20)
+    for data in (np.ascontiguousarray(wide[:, :, :8, :1]), wide[:, :, 1:, 1:]):
+        for _ in range(500):
+            z0, y0, x0 = rng.integers(0, 5), rng.integers(0, 6), rng.integers(0, 7)
+            z1, y1, x1 = z0 + rng.integers(0, 2), y0 + rng.integers(0, 2), x0 + rng.integers(0, 2)
+            idx = tuple(np.uint64(i) for i in (z0, z1, y0, y1, x0, x1))
+            w = _weights(rng)
+            got = _lane_packed(data, gpack, gscale, *idx, w)
+            assert np.array_equal(got, _scalar_packed(data, gpack, gscale, *idx, w))
+            assert np.array_equal(got, np.array(lanes._py_blend_packed(data, gpack, gscale, *idx, *w)))
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.uint8])
