@@ -6,7 +6,7 @@ once as a 16-bit code (``renderer._kernels.normals``: octahedral, 255 x 255 dire
 0.5 degree apart), and each frame shades the 65,536 codes instead of the N^3 voxels, because
 the headlight moves with the view but the normals do not.  The warp looks the factors up per
 corner (pre-classification: each corner's colour is shaded, then interpolated, as the exact
-path does) or interpolates them per sample (post-classification).
+path does).
 
 Post-classification shades the interpolated gradient, so there each voxel keeps its gradient
 packed in 4 bytes, a shared exponent and three 9-bit mantissas (``renderer._kernels.normals``),

@@ -34,7 +34,9 @@ class LRU:
     """A thread-safe least-recently-used cache for derived volumes, bounded by bytes.
 
     Bounded by size rather than entry count: one frame split into P bricks keeps about two
-    entries per brick (classified region, octree), and each is reused at every view."""
+    entries per brick (classified region, octree), and each is reused at every view.  An
+    object kept under two keys (the pipeline's latest octree of a kind is also its
+    "octree-last") counts once."""
 
     def __init__(self, maxbytes: int = CACHE_BYTES):
         self.maxbytes = maxbytes
@@ -54,15 +56,20 @@ class LRU:
             if key in self._d:
                 del self._d[key]
             self._d[key] = value
-            self._size[key] = _nbytes(value)
-            while len(self._d) > 1 and sum(self._size.values()) > self.maxbytes:
+            self._size[key] = (id(value), _nbytes(value))
+            while len(self._d) > 1 and self._total() > self.maxbytes:
                 old, _ = self._d.popitem(last=False)
                 del self._size[old]
         return value
 
+    def _total(self) -> int:
+        """Bytes of the distinct objects held (every value is alive here, so ids are unique)."""
+        return sum(dict(self._size.values()).values())
+
     @property
     def nbytes(self) -> int:
-        return sum(self._size.values())
+        with self._lock:
+            return self._total()
 
     def __len__(self) -> int:
         return len(self._d)

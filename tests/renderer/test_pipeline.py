@@ -129,6 +129,21 @@ def test_cache_is_bounded_by_bytes():
     assert c.nbytes <= 1000 and c.get("big") is not None and c.get(0) is None
 
 
+def test_cache_counts_an_object_under_two_keys_once():
+    """The pipeline keeps its latest octree under a second key; that must not halve the cache."""
+    from renderer.volume import LRU
+
+    c = LRU(maxbytes=1000)
+    a = np.zeros(600, np.uint8)
+    c.put("tree", a)
+    c.put("tree-last", a)
+    assert c.nbytes == 600 and c.get("tree") is a and c.get("tree-last") is a
+    c.put("other", np.zeros(300, np.uint8))  # 900 distinct bytes: nothing evicted
+    assert len(c) == 3 and c.nbytes == 900
+    c.put("more", np.zeros(200, np.uint8))  # 1100: the shared object's bytes go with its last key only
+    assert c.get("tree") is None and c.get("tree-last") is None and len(c) == 2 and c.nbytes == 500
+
+
 def test_finish_in_place_is_the_finish_into_a_new_image():
     """``finish(consume=True)`` turns a whole-image float32 subframe into the image in place
     (composite: clipped; projections: their grey picture written over the accumulators);
