@@ -101,11 +101,7 @@ def encode_region(volume, start, stop, operator: str, backend: str = "numba",
         g1 = (min(n[0], x1 + 1), min(n[1], y1 + 1), min(n[2], zb + 1))
         g = gradient(volume.data[g0[2]:g1[2], g0[1]:g1[1], g0[0]:g1[0]], volume.spacing, operator)
         g = g[za - g0[2]:zb - g0[2], y0 - g0[1]:y1 - g0[1], x0 - g0[0]:x1 - g0[0]]
-        g = np.ascontiguousarray(g)
-        if packed:
-            threads.run(backend, kern.encode_packed, normals_ref.encode_packed, (g, k0, out[za - z0:zb - z0]))
-        else:
-            threads.run(backend, kern.encode, normals_ref.encode, (g, out[za - z0:zb - z0]))
+        threads.run(backend, kern.encode, normals_ref.encode, (np.ascontiguousarray(g), k0, out[za - z0:zb - z0]))
     return Packed(out, k0) if packed else Quantised(out)
 
 

@@ -12,7 +12,8 @@ uint32 per voxel, a shared exponent and three mantissas, as RGB9E5 packs colours
 27-31 hold ``e``, bits 18-26, 9-17 and 0-8 the mantissas ``m + 255`` of gx, gy, gz, and the
 gradient is ``m * 2**(k0 + e)`` per component (``k0`` per volume: :func:`pack_one`).  It
 decodes with a shift, a mask and one multiply per component, where the direction codes
-took a load from a 1.5 MB table (docs/performance.md, sixteenth round).  A vanishing
+took a load from a 1.5 MB table (docs/performance.md, sixteenth round).  :func:`encode`
+writes either, by the dtype of its output.  A vanishing
 gradient is ``PACK_FLAT`` (e = 0, every mantissa 0).  The plain-numpy twin is
 ``normals_ref``.
 """
@@ -93,9 +94,11 @@ def pack_one(gx, gy, gz, k0):
 
 
 @threaded
-def encode(grad, out, part=0, nparts=1):
-    """out[z, y, x] uint16 = direction code of grad[z, y, x, :] (gx, gy, gz), for this
-    part's share of the slices z (``span``)."""
+def encode(grad, k0, out, part=0, nparts=1):
+    """out[z, y, x] = the quantised gradient of grad[z, y, x, :] (gx, gy, gz), for this part's
+    share of the slices z (``span``): the direction code (``out`` uint16) or the packed word
+    for the volume's lowest exponent ``k0`` (``out`` uint32; ``k0`` is unused for codes)."""
+    packed = out.itemsize == 4
     nz, ny, nx = out.shape
     z0, z1 = span(nz, part, nparts)
     for z in range(z0, z1):
@@ -103,20 +106,7 @@ def encode(grad, out, part=0, nparts=1):
             for x in range(nx):
                 # float64 like the twin: integer data put exact rounding ties on the grid
                 gx, gy, gz = np.float64(grad[z, y, x, 0]), np.float64(grad[z, y, x, 1]), np.float64(grad[z, y, x, 2])
-                out[z, y, x] = encode_one(gx, gy, gz)
-
-
-@threaded
-def encode_packed(grad, k0, out, part=0, nparts=1):
-    """out[z, y, x] uint32 = packed word (:func:`pack_one`) of grad[z, y, x, :], for this
-    part's share of the slices z."""
-    nz, ny, nx = out.shape
-    z0, z1 = span(nz, part, nparts)
-    for z in range(z0, z1):
-        for y in range(ny):
-            for x in range(nx):
-                gx, gy, gz = np.float64(grad[z, y, x, 0]), np.float64(grad[z, y, x, 1]), np.float64(grad[z, y, x, 2])
-                out[z, y, x] = pack_one(gx, gy, gz, k0)
+                out[z, y, x] = pack_one(gx, gy, gz, k0) if packed else encode_one(gx, gy, gz)
 
 
 # The per-frame table stays a parfor: as a ``threaded`` plain function it was slower per
@@ -136,4 +126,4 @@ def shading_table(directions, light, ka, kd, ks, shininess, out):
     out[FLAT, 1] = 0.0
 
 
-follow_sources(encode, encode_packed, shading_table)
+follow_sources(encode, shading_table)

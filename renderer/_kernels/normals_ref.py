@@ -11,7 +11,9 @@ def _sign(v):
     return np.where(v >= 0.0, 1.0, -1.0)
 
 
-def encode(grad, out):
+def encode(grad, k0, out):
+    if out.dtype == np.uint32:
+        return _encode_packed(grad, k0, out)
     g = grad.astype(np.float64)
     g2 = (g * g).sum(-1)
     n = -g
@@ -25,7 +27,7 @@ def encode(grad, out):
     out[...] = np.where(g2 < 1e-20, FLAT, iu * Q + iv).astype(np.uint16)
 
 
-def encode_packed(grad, k0, out):
+def _encode_packed(grad, k0, out):
     g = grad.astype(np.float64)
     flat = (g * g).sum(-1) < 1e-20
     top = k0 + PACK_EXPONENTS - 1

@@ -38,14 +38,14 @@ def _unit(rng, n):
 def _encode(g):
     """Direction codes uint16 [n] of gradients [n, 3] (as float32, as the volume stores them)."""
     codes = np.empty(len(g), np.uint16)
-    nk.encode(g.astype(np.float32).reshape(-1, 1, 1, 3), codes.reshape(-1, 1, 1))
+    nk.encode(g.astype(np.float32).reshape(-1, 1, 1, 3), 0, codes.reshape(-1, 1, 1))
     return codes
 
 
 def _pack(g, k0):
     """Packed words uint32 [n] of gradients [n, 3]."""
     words = np.empty(len(g), np.uint32)
-    nk.encode_packed(g.reshape(-1, 1, 1, 3), k0, words.reshape(-1, 1, 1))
+    nk.encode(g.reshape(-1, 1, 1, 3), k0, words.reshape(-1, 1, 1))
     return words
 
 
@@ -88,10 +88,10 @@ def test_flat_gradients_get_the_flat_codes():
     g = np.zeros((1, 1, 2, 3), np.float32)
     g[0, 0, 1] = (1e-11, 0, 0)
     c = np.empty((1, 1, 2), np.uint16)
-    nk.encode(g, c)
+    nk.encode(g, 0, c)
     assert (c == nk.FLAT).all()
     w = np.empty((1, 1, 2), np.uint32)
-    nk.encode_packed(g, -10, w)
+    nk.encode(g, -10, w)
     assert (w == nk.PACK_FLAT).all()
     assert (normals_ref.unpack(w, np.ldexp(1.0, -10 + np.arange(32))) == 0.0).all()
 
@@ -102,12 +102,12 @@ def test_kernels_equal_numpy_twins(rng):
     g[0, 0, 0] = 0.0
     g[0, 0, 1] = (255.75 / 64, 0.5, -0.25)  # rounds up to 256: the next exponent
     a, b = np.empty((3, 4, 5), np.uint16), np.empty((3, 4, 5), np.uint16)
-    nk.encode(g, a)
-    normals_ref.encode(g, b)
+    nk.encode(g, 0, a)
+    normals_ref.encode(g, 0, b)
     assert np.array_equal(a, b)
     wa, wb = np.empty((3, 4, 5), np.uint32), np.empty((3, 4, 5), np.uint32)
-    nk.encode_packed(g, -20, wa)
-    normals_ref.encode_packed(g, -20, wb)
+    nk.encode(g, -20, wa)
+    normals_ref.encode(g, -20, wb)
     assert np.array_equal(wa, wb)
     light = np.array([0.3, -0.4, -0.866])
     light /= np.linalg.norm(light)

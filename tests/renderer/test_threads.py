@@ -90,8 +90,8 @@ def _kernel_cases():
     grad[1, 1, 1] = 0.0
     return [
         ("leaf_minmax", ok.leaf_minmax, (data, 4), [np.zeros((4, 3, 3, 1)), np.zeros((4, 3, 3, 1))]),
-        ("encode", nk.encode, (grad,), [np.zeros((7, 5, 6), np.uint16)]),
-        ("encode_packed", nk.encode_packed, (grad, -8), [np.zeros((7, 5, 6), np.uint32)]),
+        ("encode", nk.encode, (grad, -8), [np.zeros((7, 5, 6), np.uint16)]),
+        ("encode_packed", nk.encode, (grad, -8), [np.zeros((7, 5, 6), np.uint32)]),
         ("classify", pps.classify, (vol, lut, 0.0, 32.0), [np.zeros((7, 5, 6, 4), np.float32)]),
     ]
 
