@@ -15,7 +15,7 @@ interpolated as the exact path interpolates the float32 gradient.
 ``normals="exact"`` keeps the float32 gradient (12 bytes per voxel) and exact shading;
 ``"quantized"`` stores 2 bytes per voxel (pre-classification) or 4 (post).  Its bounds
 against exact normals (a code within 0.96 degree of its normal; a packed gradient within
-sqrt(3) / 256 of its length; a rendered RMS error below a tenth of the zoh-vs-trilinear
+sqrt(3) / 255.5 of its length; a rendered RMS error below a tenth of the zoh-vs-trilinear
 difference) are tests/renderer/test_normals.py's.
 """
 

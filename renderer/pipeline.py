@@ -255,8 +255,7 @@ def _shade_stage(sc: _Scope, classes: _Classes, grad, codes, light, lighting):
                                   "gradients unpacked from the quantised words")
 
 
-def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, data4: np.ndarray, codes=None,
-                  stab=None):
+def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, data4: np.ndarray, codes, stab):
     """(tree or None, Stage): MIP / MinIP leaves over the scalar range, or the composite
     leaves over what the warp reads (cached per TF, step, threshold, region, backend)."""
     p = sc.params

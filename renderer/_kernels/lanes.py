@@ -30,6 +30,9 @@ from numba import config, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from .normals import PACK_EXP_SHIFT, PACK_MANT, PACK_MASK, PACK_SHIFTS
+from .normals_ref import unpack
+
 
 def tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, w11):
     """Trilinear blend of the 8 corners d[z y x] (scalars or arrays).  This is the one
@@ -185,9 +188,9 @@ def _blend_packed(typingctx, data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx
         v = _Vec(context, builder)
         i32, i64 = v.i32, ir.IntType(64)
         v4i = ir.VectorType(i32, 4)
-        shifts = ir.Constant(v4i, [0, 18, 9, 0])
-        masks = ir.Constant(v4i, [0, 511, 511, 511])
-        offsets = ir.Constant(v4i, [0, 255, 255, 255])
+        shifts = ir.Constant(v4i, [0, *PACK_SHIFTS])  # lane 0 is the scalar's
+        masks = ir.Constant(v4i, [0] + [PACK_MASK] * 3)
+        offsets = ir.Constant(v4i, [0] + [PACK_MANT] * 3)
         z, y, x = ((_intp(context, builder, signature, args, i), _intp(context, builder, signature, args, i + 1))
                    for i in (3, 5, 7))
         zero = context.get_constant(types.intp, 0)
@@ -199,7 +202,7 @@ def _blend_packed(typingctx, data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx
                     val = context.cast(builder, v.item(signature.args[0], args[0], z[i], y[j], x[k], zero), dty,
                                        types.float64)
                     w = v.item(signature.args[1], args[1], z[i], y[j], x[k])
-                    e = builder.zext(builder.lshr(w, ir.Constant(i32, 27)), i64)
+                    e = builder.zext(builder.lshr(w, ir.Constant(i32, PACK_EXP_SHIFT)), i64)
                     scale = v.item(signature.args[2], args[2], e)
                     wv = builder.shuffle_vector(builder.insert_element(ir.Constant(v4i, ir.Undefined), w,
                                                                        ir.Constant(i32, 0)),
@@ -247,13 +250,8 @@ def _py_blend_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w
     """``blend_packed``: (v, gx, gy, gz) float64, the scalar ``data[z, y, x, 0]`` and the
     gradient unpacked from ``gpack[z, y, x]`` (uint32 words, ``gscale`` float64 [32] the
     weight per exponent: renderer._kernels.normals) of the 8 corners, blended together."""
-    rows = []
-    for z in (z0, z1):
-        for y in (y0, y1):
-            for x in (x0, x1):
-                w = int(gpack[z, y, x])
-                s = float(gscale[w >> 27])
-                rows.append(np.array([float(data[z, y, x, 0])] + [float(((w >> sh) & 511) - 255) * s for sh in (18, 9, 0)]))
+    rows = [np.concatenate([[float(data[z, y, x, 0])], unpack(gpack[z, y, x], gscale)])
+            for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)]
     return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
 
 

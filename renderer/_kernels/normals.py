@@ -31,9 +31,12 @@ from .shading import power
 Q = 255  # grid points per axis of the unfolded octahedron
 FLAT = 65535  # code of a vanishing gradient
 CODES = 65536  # size of the per-frame table (codes Q*Q .. FLAT-1 are unused)
-PACK_EXPONENTS = 32  # e in [0, 32): 5 bits
-PACK_MANT = 255  # |m| <= 255: 9 bits with the offset
-PACK_FLAT = (PACK_MANT << 18) | (PACK_MANT << 9) | PACK_MANT  # e = 0, mantissas 0
+PACK_EXPONENTS = 32  # e in [0, 32): 5 bits ...
+PACK_EXP_SHIFT = 27  # ... at bits 27-31
+PACK_MANT = 255  # |m| <= 255: 9 bits with the offset ...
+PACK_MASK = 511  # ... one field
+PACK_SHIFTS = (18, 9, 0)  # the fields of gx, gy, gz
+PACK_FLAT = (PACK_MANT << PACK_SHIFTS[0]) | (PACK_MANT << PACK_SHIFTS[1]) | PACK_MANT  # e = 0, mantissas 0
 
 
 @njit(inline="always")
@@ -90,7 +93,8 @@ def pack_one(gx, gy, gz, k0):
     mx, my, mz = _clamp(mx), _clamp(my), _clamp(mz)
     if mx == 0 and my == 0 and mz == 0:
         return PACK_FLAT
-    return ((k - k0) << 27) | ((mx + PACK_MANT) << 18) | ((my + PACK_MANT) << 9) | (mz + PACK_MANT)
+    return (((k - k0) << PACK_EXP_SHIFT) | ((mx + PACK_MANT) << PACK_SHIFTS[0]) | ((my + PACK_MANT) << PACK_SHIFTS[1])
+            | ((mz + PACK_MANT) << PACK_SHIFTS[2]))
 
 
 @threaded

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .normals import FLAT, PACK_EXPONENTS, PACK_FLAT, PACK_MANT, Q
+from .normals import FLAT, PACK_EXP_SHIFT, PACK_EXPONENTS, PACK_FLAT, PACK_MANT, PACK_MASK, PACK_SHIFTS, Q
 
 
 def _sign(v):
@@ -37,7 +37,9 @@ def _encode_packed(grad, k0, out):
     over = (np.abs(mant).max(-1) > PACK_MANT) & (k < top)
     k = np.where(over, k + 1, k)
     mant = np.clip(np.rint(g * np.ldexp(1.0, -k)[..., None]).astype(np.int64), -PACK_MANT, PACK_MANT)
-    word = ((k - k0) << 27) | ((mant[..., 0] + PACK_MANT) << 18) | ((mant[..., 1] + PACK_MANT) << 9) | (mant[..., 2] + PACK_MANT)
+    word = (k - k0) << PACK_EXP_SHIFT
+    for c, sh in enumerate(PACK_SHIFTS):
+        word = word | ((mant[..., c] + PACK_MANT) << sh)
     out[...] = np.where(flat | (mant == 0).all(-1), PACK_FLAT, word).astype(np.uint32)
 
 
@@ -45,8 +47,8 @@ def unpack(words, scales):
     """The gradients float64 [..., 3] of packed words (uint32 [...]); ``scales`` float64
     [32] the weight of a mantissa per exponent (``renderer.normals.Packed.scales``)."""
     w = np.asarray(words, dtype=np.int64)
-    scale = np.asarray(scales, dtype=np.float64)[w >> 27]
-    return np.stack([(((w >> sh) & 511) - PACK_MANT) * scale for sh in (18, 9, 0)], axis=-1)
+    scale = np.asarray(scales, dtype=np.float64)[w >> PACK_EXP_SHIFT]
+    return np.stack([(((w >> sh) & PACK_MASK) - PACK_MANT) * scale for sh in PACK_SHIFTS], axis=-1)
 
 
 def decode(codes):

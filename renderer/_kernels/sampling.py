@@ -15,6 +15,7 @@ from numba import njit
 
 from . import helper
 from .lanes import blend_packed, blend_rows, blend_shaded_rows, blend_voxels, tri
+from .normals import PACK_EXP_SHIFT, PACK_MANT, PACK_MASK, PACK_SHIFTS
 from .shading import lut_rgba
 
 FILTER_ZOH = 0
@@ -30,6 +31,12 @@ FILTER_TRILINEAR = 1
 # sequence of five to seven, on the critical path of every sample's weights.
 _U0 = np.uint64(0)
 _U1 = np.uint64(1)
+# the packed gradients' layout (renderer._kernels.normals) as the uint32 / int32 constants
+# the words meet
+_P_EXP = np.uint32(PACK_EXP_SHIFT)
+_P_X, _P_Y, _P_Z = (np.uint32(s) for s in PACK_SHIFTS)
+_P_MASK = np.uint32(PACK_MASK)
+_P_OFF = np.int32(PACK_MANT)
 
 
 @helper
@@ -109,10 +116,10 @@ def _unpack(gpack, gscale, z, y, x):
     """The gradient of voxel (z, y, x) from its packed word (``renderer._kernels.normals``):
     each 9-bit mantissa less its offset 255, times ``gscale`` of the word's exponent."""
     w = gpack[z, y, x]
-    s = gscale[w >> np.uint32(27)]
-    return (np.float64(np.int32((w >> np.uint32(18)) & np.uint32(511)) - np.int32(255)) * s,
-            np.float64(np.int32((w >> np.uint32(9)) & np.uint32(511)) - np.int32(255)) * s,
-            np.float64(np.int32(w & np.uint32(511)) - np.int32(255)) * s)
+    s = gscale[w >> _P_EXP]
+    return (np.float64(np.int32((w >> _P_X) & _P_MASK) - _P_OFF) * s,
+            np.float64(np.int32((w >> _P_Y) & _P_MASK) - _P_OFF) * s,
+            np.float64(np.int32((w >> _P_Z) & _P_MASK) - _P_OFF) * s)
 
 
 @helper
