@@ -386,10 +386,16 @@ def warp_composite(
                                                 vtab, vbase, stab, normals, gpack, gscale,
                                                 table_mode, shade_corners, grey, lut, lut_lo, lut_scale, clear)
                     if mode == MODE_OVER_PRE and not PROJECTION:
-                        if b3 <= 0.0:
-                            clear = True
-                            continue
-                        clear = False
+                        # A transparent premultiplied sample is (0, 0, 0, 0) exactly, so
+                        # compositing it changes nothing; only the shaded corners' lazy order
+                        # needs to know of it (and is skipped past it).  Unshaded, the sample
+                        # is composited without the test, which made the loop faster
+                        # (docs/performance.md, seventeenth round).
+                        if shade_corners:
+                            if b3 <= 0.0:
+                                clear = True
+                                continue
+                            clear = False
                         t = 1.0 - acc3
                         acc0 += t * b0
                         acc1 += t * b1
