@@ -25,7 +25,7 @@ from renderer.phantoms import shepp_logan  # noqa: E402
 from renderer.pipeline import render  # noqa: E402
 from renderer.volume import Volume  # noqa: E402
 
-STAGES = ("gradient", "classify", "shade", "warp_composite", "finish")
+STAGES = ("setup", "gradient", "classify", "shade", "warp_composite", "finish")
 
 
 def timed(vol, p, frames, backend="numba"):

@@ -1,6 +1,8 @@
 """render(): PPS -> VWS -> CS for one frame, running only the stages the scene calls for.
 
 Stage record (``RenderResult.stages``), in pipeline order:
+  setup           every frame: the view's geometry, the transfer function, the lighting and
+                  the caches' lookups (what :func:`prepare` does besides its stages)
   gradient        only for composite mode with shading; cached per (volume, operator)
   classify        composite + pre: the classified volume, cached per (volume, TF, step);
                   composite + post: the lookup table only (voxels classified per sample);
@@ -376,11 +378,16 @@ def render(volume: Volume, params: RenderParams | None = None, backend: str = "n
     Returns the float32 premultiplied RGBA image (rows = screen y, columns = screen x) and
     the stage record.  ``backend="numpy"`` runs the plain-numpy twins of every kernel.
     """
+    clock = Clock()
     volume, params = coerce_inputs(volume, params, kw)
     plan = prepare(volume, params, backend)
-    clock = Clock()
+    # what prepare() did besides its stages (the view's geometry, the transfer function, the
+    # lighting, the caches' lookups) is the renderer's work too: a stage of its own, so that
+    # the record adds up to the frame's time
+    setup_ms = max(0.0, clock.lap() - sum(s.ms for s in plan.stages))
     sub = render_plan(plan, backend=backend)
-    stages = plan.stages
+    stages = [Stage("setup", "ran", setup_ms, "view geometry, transfer function, lighting, cache lookups"),
+              *plan.stages]
     stages.append(warp_stage(plan, sub, clock.lap(), params.filter))
     st = volume.stats
     image = composite.finish(sub, plan.geom.image_shape, plan.mode, st["vmin"], st["vmax"], consume=True,

@@ -68,7 +68,7 @@ def vtk_tf(row: scenes.Row, vol, tf):
 def _stage_note(res) -> str:
     """Which PPS stages ran (not cached/skipped) in a PermWeb frame, with their ms."""
     parts = [f"{s.name} {s.ms:.0f}" for s in res.stages
-             if s.status == "ran" and s.name not in ("warp_composite", "finish") and s.ms >= 0.5]
+             if s.status == "ran" and s.name not in ("setup", "warp_composite", "finish") and s.ms >= 0.5]
     return ", ".join(parts)
 
 

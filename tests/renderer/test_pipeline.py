@@ -22,7 +22,7 @@ def statuses(res):
 
 def test_mip_runs_no_gradient_no_classification(vol):
     res = render(vol, RenderParams(10, 20, 30, mode="mip", shading=True))
-    assert statuses(res) == {"gradient": "skipped", "classify": "skipped", "shade": "skipped",
+    assert statuses(res) == {"setup": "ran", "gradient": "skipped", "classify": "skipped", "shade": "skipped",
                              "octree": "ran", "warp_composite": "ran", "finish": "ran"}
     assert "leaps" in res.stage("octree").why  # the scalar min-max leaves, no classification
     assert "mip" in res.stage("classify").why
@@ -64,7 +64,7 @@ def test_stage_times_and_counts_reported(vol):
     assert res.samples == vol.data.size
     assert res.visited >= res.samples
     assert all(s.ms >= 0 for s in res.stages) and res.total_ms > 0
-    assert res.stages_header().startswith("gradient=skipped, classify=ran")
+    assert res.stages_header().startswith("setup=ran, gradient=skipped, classify=ran")
 
 
 @pytest.mark.parametrize(
