@@ -67,6 +67,13 @@ class Packed:
         return np.ldexp(1.0, self.k0 + np.arange(kern.PACK_EXPONENTS))
 
 
+def wrap(volume, codes: np.ndarray, packed: bool):
+    """The Packed (uint32 words of ``volume``) or Quantised (uint16 codes) of an array that
+    :func:`encode_region` made before (``renderer.pipeline`` keeps the array alone in shared
+    memory; the exponent follows from the volume)."""
+    return Packed(codes, k0_for(volume)) if packed else Quantised(codes)
+
+
 def k0_for(volume) -> int:
     """The lowest exponent of the packed gradients: 24 octaves below the longest possible
     gradient (the value range over the smallest spacing, along every axis).  The longest
@@ -102,7 +109,7 @@ def encode_region(volume, start, stop, operator: str, backend: str = "numba",
         g = gradient(volume.data[g0[2]:g1[2], g0[1]:g1[1], g0[0]:g1[0]], volume.spacing, operator)
         g = g[za - g0[2]:zb - g0[2], y0 - g0[1]:y1 - g0[1], x0 - g0[0]:x1 - g0[0]]
         threads.run(backend, kern.encode, normals_ref.encode, (np.ascontiguousarray(g), k0, out[za - z0:zb - z0]))
-    return Packed(out, k0) if packed else Quantised(out)
+    return wrap(volume, out, packed)
 
 
 def shading_table(light, lighting, backend: str = "numba") -> np.ndarray:

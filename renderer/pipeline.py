@@ -137,12 +137,24 @@ def _region_gradient(volume: Volume, start, stop, operator: str) -> np.ndarray:
     return np.ascontiguousarray(g[crop])
 
 
-def _cached(volume: Volume, key, build):
-    """(value, "cached" | "ran") of ``volume.cache[key]``, building it on a miss."""
+def _cached(volume: Volume, key, build, shared=None):
+    """(value, "cached" | "ran") of ``volume.cache[key]``, building it on a miss.
+
+    ``shared`` = (array_of, wrap) for a value that depends on the voxels alone: with
+    ``volume.shared`` set, its array (``array_of(value)``) is looked up there first and put
+    there after a build, so that every process keeps one copy; ``wrap(array)`` makes the
+    value again.  "cached" then also means another process built it."""
     hit = volume.cache.get(key)
     if hit is not None:
         return hit, "cached"
-    return volume.cache.put(key, build()), "ran"
+    store = volume.shared if shared is not None else None
+    if store is None:
+        return volume.cache.put(key, build()), "ran"
+    array_of, wrap = shared
+    a = store.get(key)
+    if a is not None:
+        return volume.cache.put(key, wrap(a)), "cached"
+    return volume.cache.put(key, wrap(store.put(key, array_of(build())))), "ran"
 
 
 def _leaf_stats(sc: _Scope, data: np.ndarray):
@@ -200,12 +212,14 @@ def _gradient_stage(sc: _Scope, exact: bool):
     clock = Clock()
     if exact:
         grad, status = _cached(sc.volume, ("gradient", p.gradient, sc.rkey),
-                               lambda: _region_gradient(sc.volume, sc.start, sc.stop, p.gradient))
+                               lambda: _region_gradient(sc.volume, sc.start, sc.stop, p.gradient),
+                               shared=(lambda g: g, lambda g: g))
         return grad, None, Stage("gradient", status, clock.lap(), f"{p.gradient} differences (shading on, exact normals)")
     packed = p.classification == "post"
     codes, status = _cached(sc.volume, ("normals", p.gradient, sc.rkey, sc.backend, packed),
                             lambda: normals_stage.encode_region(sc.volume, sc.start, sc.stop, p.gradient, sc.backend,
-                                                                packed))
+                                                                packed),
+                            shared=(lambda q: q.codes, lambda a: normals_stage.wrap(sc.volume, a, packed)))
     what = ("packed (a shared exponent, three 9-bit mantissas), 4 bytes per voxel" if packed
             else f"{normals_stage.CODES} directions, 2 bytes per voxel")
     return None, codes, Stage("gradient", status, clock.lap(), f"{p.gradient} differences, quantised ({what})")

@@ -8,6 +8,7 @@ like, and silently mapping NaN to a colour would show tissue that is not there.
 
 from __future__ import annotations
 
+import mmap
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -23,11 +24,20 @@ PERCENTILES = (50, 75, 90, 98, 99)
 CACHE_BYTES = 1 << 30
 
 
+def _heap_bytes(a: np.ndarray) -> int:
+    """The bytes of ``a`` this process holds on its own: none for a view of a mapping (a
+    block in shared memory that every process maps, see :attr:`Volume.shared`)."""
+    base = a
+    while isinstance(base, np.ndarray):
+        base = base.base
+    return 0 if isinstance(base, mmap.mmap) else a.nbytes
+
+
 def _nbytes(value) -> int:
     if isinstance(value, np.ndarray):
-        return value.nbytes
+        return _heap_bytes(value)
     arrays = [v for v in getattr(value, "__dict__", {}).values() if isinstance(v, np.ndarray)]
-    return sum(a.nbytes for a in arrays) + 64
+    return sum(_heap_bytes(a) for a in arrays) + 64
 
 
 class LRU:
@@ -82,6 +92,14 @@ class Volume:
     name: str = "volume"
     modality: str = "unknown"
     cache: LRU = field(default_factory=LRU, repr=False)
+    #: Where the derived arrays that depend on the voxels alone (gradients, quantised normals,
+    #: packed gradients: not on the TF or the view) can be kept once for every process that
+    #: renders this volume, or None (each process its own, in :attr:`cache`).  An object with
+    #: ``get(key) -> ndarray | None`` and ``put(key, array) -> ndarray`` (the array itself,
+    #: or a read-only view of the one shared copy); the render server's is
+    #: ``server.derived.DerivedBlocks``.  Arrays over a shared mapping cost :attr:`cache`'s
+    #: byte budget nothing.
+    shared: object | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         a = self.data

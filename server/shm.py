@@ -33,6 +33,8 @@ import numpy as np
 from renderer.transfer import PRESETS, preset, presets_for
 from renderer.volume import Volume
 
+from .derived import DerivedBlocks, unlink_all
+
 
 @dataclass
 class SharedVolume:
@@ -62,6 +64,7 @@ class SharedVolume:
         """A Volume over the shared pages (no copy), with a private cache, for one process."""
         v = Volume(self.array, self.spacing, name=self.name, modality=self.modality)
         v._stats = dict(self.stats)  # computed once in the parent; Volume would recompute lazily
+        v.shared = DerivedBlocks(self.shm.name)  # its gradients and normals: once for all workers
         return v
 
     def describe(self) -> dict:
@@ -111,6 +114,7 @@ class SharedVolume:
                 self.shm.unlink()
             except FileNotFoundError:
                 pass
+            unlink_all(self.shm.name)
 
 
 class _ReadOnlyBlock:
@@ -148,12 +152,14 @@ def share(volume: Volume, index: int = 0) -> SharedVolume:
     return SharedVolume(volume.name, shm, tuple(a.shape), a.dtype.str, tuple(volume.spacing), volume.modality, stats)
 
 
-_BLOCK_RE = re.compile(r"^permweb-(\d+)-\d+$")
+# a volume's block, and its derived blocks (server.derived) with their temporaries
+_BLOCK_RE = re.compile(r"^permweb-(\d+)-\d+(-d[0-9a-f]{16}(\.\d+\.tmp)?)?$")
 
 
 def reclaim_orphans(shm_dir: str = "/dev/shm") -> list[str]:
-    """Unlink the volume blocks of render servers that are gone (killed with SIGKILL, and
-    their resource tracker with them); the blocks of a live process are never touched.
+    """Unlink the volume blocks (and their derived blocks) of render servers that are gone
+    (killed with SIGKILL, and their resource tracker with them); the blocks of a live
+    process are never touched.
     The owner is the pid in the block's name; the names that were unlinked."""
     gone = []
     for f in sorted(os.listdir(shm_dir)):

@@ -6,6 +6,7 @@ Small on purpose (the machine is shared): a 32^3 phantom plus the real head, 2 w
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import threading
@@ -42,13 +43,15 @@ def test_volumes_live_in_shared_memory_once(rs):
     st = rs.status(memory=True)
     assert st["event_loop"] == "uvloop"  # the default (server/config.py); the fallback is tested below
     assert st["volumes"] == ["mri_head", "ball32"]
-    blocks = sorted(f for f in os.listdir("/dev/shm") if f.startswith(f"permweb-{st['pid']}-"))
+    mine = sorted(f for f in os.listdir("/dev/shm") if f.startswith(f"permweb-{st['pid']}-"))
+    blocks = [f for f in mine if re.fullmatch(r"permweb-\d+-\d+", f)]  # the rest: derived (server.derived)
     assert len(blocks) == 2, blocks
     assert sum(os.path.getsize(f"/dev/shm/{b}") for b in blocks) == st["volume_bytes"] == 84 * 128 * 128 + 32**3 * 4
+    derived = sum(os.path.getsize(f"/dev/shm/{b}") for b in mine if b not in blocks)
     procs = st["memory"]["processes"]
     assert {"parent", "worker1", "worker2"} <= set(procs)
     for label in ("worker1", "worker2"):  # each worker maps (part of) the same blocks; no private copy
-        assert procs[label]["shm_rss"] <= st["volume_bytes"] + 8192
+        assert procs[label]["shm_rss"] <= st["volume_bytes"] + derived + 8192
     assert st["memory"]["total_pss"] < st["memory"]["total_rss"]
 
 
