@@ -20,6 +20,7 @@ import argparse
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -115,9 +116,11 @@ def ct_memory(tmp: Path, ct: np.ndarray, name: str, frames: int = 3) -> None:
     try:
         vol = next(v for v in rs.status()["volumes"] if v != "mri_head")
         print("| frame | first ms (X-Render-Ms) | steady ms (median of 3) | stages of the first |\n|---|---|---|---|")
-        for label, params in (("unshaded", {"tf": RAMP, "ert": 0.95}),
-                              ("shaded", {"tf": RAMP, "ert": 0.95, "shading": True}),
-                              ("MIP", {"mode": "mip"})):
+        kinds = (("unshaded", {"tf": RAMP, "ert": 0.95}),
+                 ("shaded", {"tf": RAMP, "ert": 0.95, "shading": True}),
+                 ("shaded post", {"tf": RAMP, "ert": 0.95, "shading": True, "classification": "post"}),
+                 ("MIP", {"mode": "mip"}))
+        for label, params in kinds:
             ms = []
             for i in range(frames + 1):
                 m = rs.render(vol, {"rx": 30.0 + i, "ry": 20.0, "rz": 10.0, **params}, "png", 512)
@@ -125,8 +128,18 @@ def ct_memory(tmp: Path, ct: np.ndarray, name: str, frames: int = 3) -> None:
                     raise RuntimeError(m.header)
                 ms.append((m.header["render_ms"], m.header.get("stages_header", "")))
             print(f"| {label} | {ms[0][0]:.0f} | {statistics.median(x[0] for x in ms[1:]):.0f} | {ms[0][1]} |")
-        print("\n| after | process | RSS MiB | PSS MiB | of it the shared volume MiB | private + caches MiB |\n|---|---|---|---|---|---|")
-        _memory_rows(rs, "unshaded, shaded, MIP frames")
+        print("\n| after | process | RSS MiB | PSS MiB | of it shared memory (the volume, its derived blocks) MiB | private + caches MiB |\n|---|---|---|---|---|---|")
+        _memory_rows(rs, "the frames above, one after another")
+        # then both workers at once, each a shaded pre- and a post-classified frame: the second
+        # worker maps the gradients' blocks the first one built (server.derived)
+        for label, params in kinds[1:3]:
+            ts = [threading.Thread(target=rs.render, args=(vol, {"rx": 50.0 + i, "ry": 20.0, **params}, "png", 512))
+                  for i in range(2)]
+            for t in ts:
+                t.start()
+            for t in ts:
+                t.join()
+        _memory_rows(rs, "then two shaded pre and two post frames at once")
     finally:
         rs.stop()
 
