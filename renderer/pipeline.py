@@ -285,15 +285,19 @@ def _octree_stage(sc: _Scope, tf: TransferFunction | None, classes: _Classes, da
                                                            sc.backend))
         return tree, Stage("octree", status, clock.lap(), f"{p.mode}: leaps over leaves that cannot change the ray")
     step = float(sc.step_ratio)
-    stats = None
+    stats = None  # the leaves' scalar statistics, where a build needs them: in the stage's time
+
+    def scalar_stats():
+        return _leaf_stats(sc, sc.scalar)
+
     if classes.vtab is not None:
-        stats = _leaf_stats(sc, sc.scalar)
+        stats = scalar_stats
         src, key = data4, ("pre-table", tf.key, step)
     elif classes.classified is not None:
         src, key = classes.classified, ("classified", tf.key, step)
     else:
         if data4.shape[3] == 1:
-            stats = _leaf_stats(sc, sc.scalar)
+            stats = scalar_stats
         src, key = data4, ("post", tf.key, step, p.shading, p.gradient)
     return _octree(sc, src, classes, key + (sc.rkey, sc.backend), stats,
                    lambda t: _frame_leaves(sc, classes, t, codes, stab))
@@ -333,7 +337,8 @@ def _flat_constants(tree, classes: _Classes, flat_shading) -> np.ndarray:
 
 
 def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats, frame_leaves):
-    """(tree or None, Stage): the composite leaves over ``src`` from the cache or built; not
+    """(tree or None, Stage): the composite leaves over ``src`` from the cache or built (with
+    the leaf statistics ``stats()`` where ``stats`` is given); not
     used under ``octree=auto`` where fewer than ``MIN_EMPTY_FRACTION`` of them are empty or
     homogeneous in the leaves of this frame (``frame_leaves`` of the tree)."""
     p = sc.params
@@ -346,7 +351,8 @@ def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats, frame_le
     status = "cached"
     if tree is None:
         tree = octree_stage.build(src, p.octree_threshold, p.classification == "pre", classes.lut, classes.lut_lo,
-                                  classes.lut_scale, sc.backend, vtab=classes.vtab, vbase=classes.vbase, stats=stats,
+                                  classes.lut_scale, sc.backend, vtab=classes.vtab, vbase=classes.vbase,
+                                  stats=None if stats is None else stats(),
                                   like=sc.volume.cache.get(last))
         tree.build_ms = clock.elapsed()
         sc.volume.cache.put(key, tree)
