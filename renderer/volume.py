@@ -51,7 +51,9 @@ class LRU:
     def __init__(self, maxbytes: int = CACHE_BYTES):
         self.maxbytes = maxbytes
         self._d: OrderedDict = OrderedDict()
-        self._size: dict = {}
+        self._size: dict = {}  # key -> id of its value
+        self._refs: dict = {}  # id -> [bytes, keys holding it]; every value is alive here, so ids are unique
+        self._bytes = 0  # bytes of the distinct objects held, kept as entries come and go
         self._lock = threading.Lock()
 
     def get(self, key):
@@ -65,21 +67,38 @@ class LRU:
         with self._lock:
             if key in self._d:
                 del self._d[key]
+                self._drop(key)
             self._d[key] = value
-            self._size[key] = (id(value), _nbytes(value))
-            while len(self._d) > 1 and self._total() > self.maxbytes:
+            self._add(key, value)
+            while len(self._d) > 1 and self._bytes > self.maxbytes:
                 old, _ = self._d.popitem(last=False)
-                del self._size[old]
+                self._drop(old)
         return value
 
-    def _total(self) -> int:
-        """Bytes of the distinct objects held (every value is alive here, so ids are unique)."""
-        return sum(dict(self._size.values()).values())
+    def _add(self, key, value) -> None:
+        i, n = id(value), _nbytes(value)
+        self._size[key] = i
+        ref = self._refs.get(i)
+        if ref is None:
+            self._refs[i] = [n, 1]
+            self._bytes += n
+        else:  # the same object under one more key: counted once, at its size now
+            self._bytes += n - ref[0]
+            ref[0] = n
+            ref[1] += 1
+
+    def _drop(self, key) -> None:
+        i = self._size.pop(key)
+        ref = self._refs[i]
+        ref[1] -= 1
+        if ref[1] == 0:
+            del self._refs[i]
+            self._bytes -= ref[0]
 
     @property
     def nbytes(self) -> int:
         with self._lock:
-            return self._total()
+            return self._bytes
 
     def __len__(self) -> int:
         return len(self._d)

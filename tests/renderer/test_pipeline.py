@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from renderer.params import RenderParams
 from renderer.phantoms import sphere
@@ -142,6 +144,45 @@ def test_cache_counts_an_object_under_two_keys_once():
     assert len(c) == 3 and c.nbytes == 900
     c.put("more", np.zeros(200, np.uint8))  # 1100: the shared object's bytes go with its last key only
     assert c.get("tree") is None and c.get("tree-last") is None and len(c) == 2 and c.nbytes == 500
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 7), st.integers(0, 5)), min_size=1, max_size=40),
+       st.integers(200, 3000))
+def test_cache_bytes_kept_as_entries_come_and_go_equal_a_recount(ops, maxbytes):
+    """The LRU keeps its byte count up to date per put and eviction; after any sequence of
+    puts (keys replaced, one object under several keys) it equals the bytes of the distinct
+    objects it holds, recounted, and stays in budget unless one entry alone is over it."""
+    from renderer.volume import LRU
+
+    objects = [np.zeros(100 * (j + 1), np.uint8) for j in range(6)]
+    c = LRU(maxbytes=maxbytes)
+    for key, j in ops:
+        c.put(key, objects[j])
+        held = {id(v): v.nbytes for v in c._d.values()}
+        assert c.nbytes == sum(held.values())
+        assert c.nbytes <= maxbytes or len(c) == 1
+
+
+def test_cache_counts_an_object_that_grew_at_its_size_now():
+    """An octree gains arrays after its first put (its shaded variants); putting it under
+    another key counts it once, at its size then, and its bytes leave with its last key."""
+    from renderer.volume import LRU
+
+    class Tree:
+        pass
+
+    t = Tree()
+    t.a = np.zeros(100, np.uint8)
+    c = LRU(maxbytes=10_000)
+    c.put("tree", t)
+    assert c.nbytes == 100 + 64
+    t.b = np.zeros(200, np.uint8)
+    c.put("tree-last", t)
+    assert c.nbytes == 300 + 64
+    c.put("tree", np.zeros(10, np.uint8))
+    c.put("tree-last", np.zeros(20, np.uint8))
+    assert c.nbytes == 30
 
 
 def test_finish_in_place_is_the_finish_into_a_new_image():
