@@ -24,6 +24,7 @@ import hashlib
 import json
 import mmap
 import os
+import re
 
 import numpy as np
 
@@ -63,11 +64,14 @@ class DerivedBlocks:
             mm = mmap.mmap(fd, os.fstat(fd).st_size, mmap.MAP_SHARED, mmap.PROT_READ)
         finally:
             os.close(fd)
-        head = json.loads(bytes(mm[:HEADER]).rstrip(b"\0 "))
-        if head.get("key") != repr(key) or head.get("volume") != self.token:  # not this volume's
-            mm.close()
+        try:
+            head = json.loads(bytes(mm[:HEADER]).rstrip(b"\0 "))
+            if head.get("key") != repr(key) or head.get("volume") != self.token:
+                raise ValueError("not this volume's block")  # a hash collision, or a dead server's
+            a = np.ndarray(tuple(head["shape"]), dtype=np.dtype(head["dtype"]), buffer=mm, offset=HEADER)
+        except (ValueError, TypeError, KeyError, AttributeError):
+            mm.close()  # not a block of ours (or a truncated one): build it instead
             return None
-        a = np.ndarray(tuple(head["shape"]), dtype=np.dtype(head["dtype"]), buffer=mm, offset=HEADER)
         a.flags.writeable = False
         return a
 
@@ -100,15 +104,22 @@ class DerivedBlocks:
         return array if shared is None else shared
 
 
+def unlink_owned(owner_pid: int, shm_dir: str = SHM_DIR) -> list[str]:
+    """Unlink every derived block of the volume blocks of ``owner_pid`` (the render server's
+    parent, at its end: also those a worker published while their volume was being dropped)."""
+    own = re.compile(rf"^permweb-{owner_pid}-\d+-d")
+    return [f for f in sorted(os.listdir(shm_dir)) if own.match(f) and _unlink(os.path.join(shm_dir, f))]
+
+
+def _unlink(path: str) -> bool:
+    try:
+        os.unlink(path)
+        return True
+    except FileNotFoundError:
+        return False
+
+
 def unlink_all(volume_block: str, shm_dir: str = SHM_DIR) -> list[str]:
     """Unlink every derived block (and stale temporary) of ``volume_block``; their names."""
     prefix = block_prefix(volume_block)
-    gone = []
-    for f in sorted(os.listdir(shm_dir)):
-        if f.startswith(prefix):
-            try:
-                os.unlink(os.path.join(shm_dir, f))
-                gone.append(f)
-            except FileNotFoundError:
-                pass
-    return gone
+    return [f for f in sorted(os.listdir(shm_dir)) if f.startswith(prefix) and _unlink(os.path.join(shm_dir, f))]

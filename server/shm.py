@@ -33,7 +33,7 @@ import numpy as np
 from renderer.transfer import PRESETS, preset, presets_for
 from renderer.volume import Volume
 
-from .derived import DerivedBlocks, unlink_all
+from .derived import DerivedBlocks, unlink_all, unlink_owned
 
 
 @dataclass
@@ -64,7 +64,10 @@ class SharedVolume:
         """A Volume over the shared pages (no copy), with a private cache, for one process."""
         v = Volume(self.array, self.spacing, name=self.name, modality=self.modality)
         v._stats = dict(self.stats)  # computed once in the parent; Volume would recompute lazily
-        v.shared = DerivedBlocks(self.shm.name)  # its gradients and normals: once for all workers
+        try:
+            v.shared = DerivedBlocks(self.shm.name)  # its gradients and normals: once for all workers
+        except OSError:
+            pass  # the block is not in /dev/shm (being dropped): this process keeps its own
         return v
 
     def describe(self) -> dict:
@@ -241,3 +244,4 @@ class VolumeStore:
         for v in self.volumes.values():
             v.close()
         self.volumes.clear()
+        unlink_owned(os.getpid())  # derived blocks published while their volume was dropped

@@ -108,3 +108,21 @@ def test_a_dead_servers_derived_blocks_are_reclaimed():
         for n in names:
             if os.path.exists(f"/dev/shm/{n}"):
                 os.unlink(f"/dev/shm/{n}")
+
+
+def test_a_truncated_block_is_built_again_not_read(sv):
+    store = DerivedBlocks(sv.shm.name)
+    with open(store.path(("k",)), "wb") as f:
+        f.write(b'{"dtype": "<u4", "shape": [1000]')  # cut short: no valid header, no data
+    assert store.get(("k",)) is None
+    os.unlink(store.path(("k",)))
+
+
+def test_the_store_sweeps_derived_blocks_left_at_its_end(sv):
+    from server.derived import unlink_owned
+
+    store = DerivedBlocks(sv.shm.name)
+    store.put(("late",), np.ones(4, np.uint8))  # e.g. published while its volume was dropped
+    assert _derived(sv)
+    assert unlink_owned(os.getpid()) and _derived(sv) == []
+    assert os.path.exists(f"/dev/shm/{sv.shm.name}")  # the volume's own block is its owner's to unlink
