@@ -62,7 +62,7 @@ from renderer import bricks  # noqa: E402
 from renderer.image import to_pil  # noqa: E402
 from renderer.params import RenderParams  # noqa: E402
 from renderer.phantoms import shepp_logan  # noqa: E402
-from renderer.pipeline import render  # noqa: E402
+from renderer.pipeline import PPS_STAGES, render  # noqa: E402
 from renderer.volume import Volume  # noqa: E402
 
 SIZES = (32, 64, 128, 256)
@@ -183,7 +183,7 @@ class SingleFrames:
         res = render(self.vol, self.params.with_(rx=v[0], ry=v[1], rz=v[2]))
         pic = to_pil(res.image, self.out_size) if self.out_size else None
         return {"visit_ratio": res.visited / max(res.samples, 1),
-                "pps_ms": sum(s.ms for s in res.stages if s.name not in ("setup", "warp_composite", "finish")),
+                "pps_ms": sum(s.ms for s in res.stages if s.name in PPS_STAGES),
                 "warp_ms": res.stage("warp_composite").ms, "image": res.image,
                 "size": pic.size if pic else res.image.shape[1::-1], "native": res.image.shape[:2]}
 

@@ -13,7 +13,8 @@ Stage record (``RenderResult.stages``), in pipeline order:
                   not used where it cannot pay (fewer than 10 % empty leaves) unless forced
   warp_composite  the permutation warp with resampling and front-to-back compositing
   finish          accumulators -> RGBA image
-Each record says ran / cached / skipped, the milliseconds, and why.
+Each record says ran / cached / skipped, the milliseconds, and why.  :data:`PPS_STAGES` names
+the PPS's records among them.
 
 :func:`prepare` runs the PPS stages, one helper per stage (``_gradient_stage``,
 ``_classify_stage``, ``_shade_stage``, ``_octree_stage``), each returning its product and
@@ -44,9 +45,13 @@ from .volume import Volume
 from .warp import FILTERS, warp_composite
 
 __all__ = [
-    "PARAM_CHOICES", "PARAM_RANGES", "FramePlan", "RenderParams", "RenderResult", "Stage", "prepare",
+    "PARAM_CHOICES", "PARAM_RANGES", "PPS_STAGES", "FramePlan", "RenderParams", "RenderResult", "Stage", "prepare",
     "render", "render_plan", "warp_stage",
 ]
+
+
+#: The records of the PPS stages (what a table of a frame's preparation sums).
+PPS_STAGES = ("gradient", "classify", "shade", "octree")
 
 
 @dataclass

@@ -51,7 +51,7 @@ class LRU:
     def __init__(self, maxbytes: int = CACHE_BYTES):
         self.maxbytes = maxbytes
         self._d: OrderedDict = OrderedDict()
-        self._size: dict = {}  # key -> id of its value
+        self._ids: dict = {}  # key -> id of its value
         self._refs: dict = {}  # id -> [bytes, keys holding it]; every value is alive here, so ids are unique
         self._bytes = 0  # bytes of the distinct objects held, kept as entries come and go
         self._lock = threading.Lock()
@@ -77,7 +77,7 @@ class LRU:
 
     def _add(self, key, value) -> None:
         i, n = id(value), _nbytes(value)
-        self._size[key] = i
+        self._ids[key] = i
         ref = self._refs.get(i)
         if ref is None:
             self._refs[i] = [n, 1]
@@ -88,7 +88,7 @@ class LRU:
             ref[1] += 1
 
     def _drop(self, key) -> None:
-        i = self._size.pop(key)
+        i = self._ids.pop(key)
         ref = self._refs[i]
         ref[1] -= 1
         if ref[1] == 0:

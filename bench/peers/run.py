@@ -43,6 +43,7 @@ from bench.common import fmt_table, rms255  # noqa: E402
 from bench.machine import code_version, describe, effective_cores  # noqa: E402
 from bench.peers import scenes  # noqa: E402
 from renderer import RenderParams, render  # noqa: E402
+from renderer.pipeline import PPS_STAGES  # noqa: E402
 
 BEGIN, END = "<!-- peers:begin -->", "<!-- peers:end -->"
 DOCS = ROOT / "docs" / "performance.md"
@@ -68,7 +69,7 @@ def vtk_tf(row: scenes.Row, vol, tf):
 def _stage_note(res) -> str:
     """Which PPS stages ran (not cached/skipped) in a PermWeb frame, with their ms."""
     parts = [f"{s.name} {s.ms:.0f}" for s in res.stages
-             if s.status == "ran" and s.name not in ("setup", "warp_composite", "finish") and s.ms >= 0.5]
+             if s.status == "ran" and s.name in PPS_STAGES and s.ms >= 0.5]
     return ", ".join(parts)
 
 
