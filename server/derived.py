@@ -24,13 +24,16 @@ import hashlib
 import json
 import mmap
 import os
-import re
 
 import numpy as np
 
 #: Bytes before the array in a block: a JSON header (dtype, shape, the key), padded.
 HEADER = 256
 SHM_DIR = "/dev/shm"
+#: Hex digits of the key's hash in a block's name.
+DIGEST = 16
+#: What follows the volume block's name in its derived blocks' names (and their temporaries').
+SUFFIX = rf"-d[0-9a-f]{{{DIGEST}}}(\.\d+\.tmp)?"
 
 
 def block_prefix(volume_block: str) -> str:
@@ -51,7 +54,7 @@ class DerivedBlocks:
         self.token = f"{st.st_ino}-{st.st_ctime_ns}"
 
     def path(self, key) -> str:
-        digest = hashlib.sha1(repr(key).encode()).hexdigest()[:16]
+        digest = hashlib.sha1(repr(key).encode()).hexdigest()[:DIGEST]
         return os.path.join(self.shm_dir, self.prefix + digest)
 
     def get(self, key) -> np.ndarray | None:
@@ -102,13 +105,6 @@ class DerivedBlocks:
                 pass
         shared = self.get(key)
         return array if shared is None else shared
-
-
-def unlink_owned(owner_pid: int, shm_dir: str = SHM_DIR) -> list[str]:
-    """Unlink every derived block of the volume blocks of ``owner_pid`` (the render server's
-    parent, at its end: also those a worker published while their volume was being dropped)."""
-    own = re.compile(rf"^permweb-{owner_pid}-\d+-d")
-    return [f for f in sorted(os.listdir(shm_dir)) if own.match(f) and _unlink(os.path.join(shm_dir, f))]
 
 
 def _unlink(path: str) -> bool:

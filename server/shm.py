@@ -33,7 +33,7 @@ import numpy as np
 from renderer.transfer import PRESETS, preset, presets_for
 from renderer.volume import Volume
 
-from .derived import DerivedBlocks, unlink_all, unlink_owned
+from .derived import SUFFIX, DerivedBlocks, unlink_all
 
 
 @dataclass
@@ -156,7 +156,23 @@ def share(volume: Volume, index: int = 0) -> SharedVolume:
 
 
 # a volume's block, and its derived blocks (server.derived) with their temporaries
-_BLOCK_RE = re.compile(r"^permweb-(\d+)-\d+(-d[0-9a-f]{16}(\.\d+\.tmp)?)?$")
+_BLOCK_RE = re.compile(rf"^permweb-(\d+)-\d+({SUFFIX})?$")
+
+
+def _unlink_blocks(select, shm_dir: str) -> list[str]:
+    """Unlink the blocks in ``shm_dir`` whose name matches ``_BLOCK_RE`` and ``select(match)``;
+    the names that were unlinked."""
+    gone = []
+    for f in sorted(os.listdir(shm_dir)):
+        m = _BLOCK_RE.match(f)
+        if not m or not select(m):
+            continue
+        try:
+            os.unlink(os.path.join(shm_dir, f))
+            gone.append(f)
+        except (FileNotFoundError, PermissionError):
+            pass  # unlinked by someone else meanwhile, or another user's
+    return gone
 
 
 def reclaim_orphans(shm_dir: str = "/dev/shm") -> list[str]:
@@ -164,17 +180,13 @@ def reclaim_orphans(shm_dir: str = "/dev/shm") -> list[str]:
     (killed with SIGKILL, and their resource tracker with them); the blocks of a live
     process are never touched.
     The owner is the pid in the block's name; the names that were unlinked."""
-    gone = []
-    for f in sorted(os.listdir(shm_dir)):
-        m = _BLOCK_RE.match(f)
-        if not m or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
-            continue
-        try:
-            os.unlink(os.path.join(shm_dir, f))
-            gone.append(f)
-        except (FileNotFoundError, PermissionError):
-            pass  # reclaimed by someone else meanwhile, or another user's
-    return gone
+    return _unlink_blocks(lambda m: int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))), shm_dir)
+
+
+def unlink_derived(owner_pid: int, shm_dir: str = "/dev/shm") -> list[str]:
+    """Unlink every derived block of ``owner_pid``'s volume blocks (the render server's
+    parent, at its end: also those a worker published while their volume was being dropped)."""
+    return _unlink_blocks(lambda m: int(m.group(1)) == owner_pid and m.group(2) is not None, shm_dir)
 
 
 def _alive(pid: int) -> bool:
@@ -244,4 +256,4 @@ class VolumeStore:
         for v in self.volumes.values():
             v.close()
         self.volumes.clear()
-        unlink_owned(os.getpid())  # derived blocks published while their volume was dropped
+        unlink_derived(os.getpid())  # derived blocks published while their volume was dropped

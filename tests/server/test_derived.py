@@ -119,10 +119,10 @@ def test_a_truncated_block_is_built_again_not_read(sv):
 
 
 def test_the_store_sweeps_derived_blocks_left_at_its_end(sv):
-    from server.derived import unlink_owned
+    from server.shm import unlink_derived
 
     store = DerivedBlocks(sv.shm.name)
     store.put(("late",), np.ones(4, np.uint8))  # e.g. published while its volume was dropped
     assert _derived(sv)
-    assert unlink_owned(os.getpid()) and _derived(sv) == []
+    assert unlink_derived(os.getpid()) and _derived(sv) == []
     assert os.path.exists(f"/dev/shm/{sv.shm.name}")  # the volume's own block is its owner's to unlink
