@@ -35,7 +35,8 @@ USER_SPACE = 1 << 47
 
 def scene_params(name: str):
     """(Volume, RenderParams) of a named scene: head_* the built-in head, sl_* the 256^3
-    phantom, sl128_* the 128^3 one (the peer benchmark's views and TFs)."""
+    phantom, sl128_* the 128^3 one, ct_* the 512 x 512 x 250 synthetic CT (the peer
+    benchmark's views and TFs)."""
     from renderer.pipeline import RenderParams
 
     kinds = {"pre": {}, "pre_shaded": {"shading": True}, "post_shaded": {"shading": True, "classification": "post"},
@@ -52,10 +53,11 @@ def scene_params(name: str):
 
     if "mode" not in kw:
         kw.update(tf=ramp_tf(), ert=0.95)
-    return volume("shepp_logan128" if vol == "sl128" else "shepp_logan256"), RenderParams(rx=30, ry=20, rz=10, **kw)
+    name = {"sl128": "shepp_logan128", "ct": "ct512"}.get(vol, "shepp_logan256")
+    return volume(name), RenderParams(rx=30, ry=20, rz=10, **kw)
 
 
-SCENES = [f"{v}_{k}" for v in ("head", "sl", "sl128") for k in ("pre", "pre_shaded", "post_shaded", "mip")]
+SCENES = [f"{v}_{k}" for v in ("head", "sl", "sl128", "ct") for k in ("pre", "pre_shaded", "post_shaded", "mip")]
 
 
 def jit_samples(perf_data: Path) -> tuple[collections.Counter, collections.Counter]:
