@@ -12,6 +12,9 @@ the word unpacked by vector shifts and masks.  (The LUT's interpolation, and the
 while it was looked up per direction code, took as long as the scalar code:
 docs/performance.md, tenth round.)
 
+One hint lives here too, for the same reason (LLVM IR that numba does not expose):
+:func:`prefetch_cell` asks for the cache lines of the cell a later sample reads.
+
 Every lane does exactly the scalar operations of :func:`tri` in the same order (no
 fused multiply-add, no reassociation: plain IEEE ``fmul`` / ``fadd`` in LLVM IR), so a
 channel comes out bit for bit as the scalar blend gives it.  With ``NUMBA_DISABLE_JIT=1``
@@ -215,6 +218,32 @@ def _blend_packed(typingctx, data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx
     return sig, codegen
 
 
+@intrinsic
+def _prefetch_cell(typingctx, arr, z, y, x):
+    if not (isinstance(arr, types.Array) and arr.ndim in (3, 4)):
+        return None
+    sig = types.void(arr, z, y, x)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        strides = cgutils.unpack_tuple(builder, ary.strides)
+        i64, i32 = ir.IntType(64), ir.IntType(32)
+        i8p = ir.IntType(8).as_pointer()
+        zi, yi, xi = (context.cast(builder, args[i], signature.args[i], types.intp) for i in (1, 2, 3))
+        off = builder.add(builder.add(builder.mul(zi, strides[0]), builder.mul(yi, strides[1])),
+                          builder.mul(xi, strides[2]))
+        at = builder.add(builder.ptrtoint(ary.data, i64), off)
+        # llvm.prefetch(address, read, locality 3 (keep in every level), data cache)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        for step in (0, strides[1], strides[0], builder.add(strides[0], strides[1])):
+            p = builder.inttoptr(at if step == 0 else builder.add(at, step), i8p)
+            builder.call(fn, [p, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 def _py_blend_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
     """``blend_rows``: (c0, c1, c2, c3) float64, channels 0-3 of the rows k0..k7 of ``tab``
     [V, C >= 4] (the 8 corners' table rows, in corner order) blended with the weights."""
@@ -255,9 +284,20 @@ def _py_blend_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w
     return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
 
 
+def _py_prefetch_cell(arr, z, y, x):
+    """``prefetch_cell``: ask the CPU to bring into its caches the lines of the four rows
+    ``arr[z, y, x]``, ``arr[z, y + 1, x]``, ``arr[z + 1, y, x]`` and ``arr[z + 1, y + 1, x]``
+    (a 3-D array, or channel 0 of a 4-D one), the cell a later trilinear sample reads.  A
+    hint only: it changes no value, and indices outside the array are harmless (a prefetch
+    never faults).  Without the JIT it does nothing."""
+    return None
+
+
 if config.DISABLE_JIT:
     blend_rows, blend_voxels = _py_blend_rows, _py_blend_voxels
     blend_shaded_rows, blend_packed = _py_blend_shaded_rows, _py_blend_packed
+    prefetch_cell = _py_prefetch_cell
 else:
     blend_rows, blend_voxels = _blend_rows, _blend_voxels
     blend_shaded_rows, blend_packed = _blend_shaded_rows, _blend_packed
+    prefetch_cell = _prefetch_cell

@@ -33,6 +33,13 @@ The walk's helpers are in :mod:`renderer._kernels.walk`.  A run ends 1e-7 of a s
 before the exit, so a sample on a face is re-tested on its own.  Homogeneous leaves yield
 their constant.
 
+Prefetching.  A shaded trilinear sample reads 8 corners in each of two arrays (the scalars,
+and the normal codes or the packed gradients) on four rows of two z-slices, and its ray's
+next slice is rarely in the first-level cache yet.  So, shaded, each sample first asks for
+the cell of the sample ``PREFETCH_AHEAD`` steps on (:func:`renderer._kernels.lanes.prefetch_cell`,
+a hint that changes no value).  Unshaded and projection rays read one small array and do
+not gain from it (docs/performance.md, eighteenth round).
+
 Data and modes (``MODE_*``); the accumulator channels of ``out[row, col, :]``:
   OVER_PRE   data [.., 4] premultiplied (r, g, b, a) per voxel, or data [.., 1] integer
              scalars classified per corner through ``vtab`` (premultiplied float32 [V, 4]
@@ -59,12 +66,13 @@ import math
 import types
 
 import numpy as np
-from numba import njit
 
-from . import follow_sources, helper, threaded
+from . import follow_sources, threaded
+from .lanes import prefetch_cell
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
-from .walk import RUN_EPS, box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of, leapable, march
+from .walk import (RUN_EPS, box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of, leapable, march, owns,
+                   unshear)
 
 MODE_OVER_PRE = 0
 MODE_OVER_POST = 1
@@ -79,40 +87,14 @@ ZNONE = np.int32(2**31 - 1)
 #: :func:`kernel_for`.
 PROJECTION = False
 
+#: How many screen steps ahead of its sample a shaded trilinear ray prefetches the cell it
+#: will read there (the scalars and the normal codes or packed gradients).
+PREFETCH_AHEAD = 2
+
 #: Leaf flags of ``leaf_flag`` (uint8 [nbz, nby, nbx]).
 LEAF_SAMPLE = 0
 LEAF_EMPTY = 1
 LEAF_HOMOGENEOUS = 2
-
-
-@njit(inline="always")
-def _round(t):
-    # np.floor stays in floating point (one roundsd); math.floor would return an int
-    return np.floor(t + 0.5)
-
-
-@helper
-def _unshear(pu, pv, a, b, flip):
-    """Undo one axis rotation's three rounded shears, then its 180-degree flip."""
-    pu = pu - _round(a * pv)
-    pv = pv - _round(b * pu)
-    pu = pu - _round(a * pv)
-    if flip:
-        return -pu, -pv
-    return pu, pv
-
-
-@helper
-def _owns(s, zi0, zi1, o_sz, ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
-    """Whether the ray's screen voxel at screen z ``s`` is owned: inside [zi0, zi1] for
-    certain, elsewhere by the inverse permutation's two remaining un-shears."""
-    if zi0 <= s <= zi1:
-        return True
-    qz, qx = _unshear(s - o_sz, ux, ay, by, fy)
-    if qx < lo0 or qx >= hi0:
-        return False
-    qy, qz = _unshear(uy, qz, ax, bx, fx)
-    return not (qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2)
 
 
 @threaded
@@ -222,6 +204,7 @@ def warp_composite(
     elif mode == MODE_OVER_POST and shading and gscale.shape[0] > 0:
         table_mode = 2
     shade_corners = table_mode == 1 and shading
+    prefetch = filt == FILTER_TRILINEAR and (table_mode == 2 or shade_corners)
     composite = not PROJECTION
     lo0, lo1, lo2 = lo[0] - o[0], lo[1] - o[1], lo[2] - o[2]  # owned box about the origin
     hi0, hi1, hi2 = hi[0] - o[0], hi[1] - o[1], hi[2] - o[2]
@@ -283,7 +266,7 @@ def warp_composite(
                 acc0 = np.inf
             zf = ZNONE
             # inverse permutation, z-rotation step: depends on screen x, y only
-            ux, uy = _unshear(sx - o_s[0], sy - o_s[1], az, bz, fz)
+            ux, uy = unshear(sx - o_s[0], sy - o_s[1], az, bz, fz)
             # reconstruction point at sz = o_s[2], in the coordinates of ``data``
             # (affine relative to the integer screen origin o_s; see renderer.view.Geometry)
             rx_ = sx - o_s[0]
@@ -297,7 +280,7 @@ def warp_composite(
             if seed:
                 # the first owned voxel (what the walk from an unset extreme records) ...
                 for s in range(z_start, z_end + 1):
-                    if _owns(s, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
+                    if owns(s, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
                         zf = s
                         break
                 # ... and this ray's own voxel at the depth of the left neighbour's extreme
@@ -370,7 +353,7 @@ def warp_composite(
                 n_visit += last + 1 - sz
                 n_owned += last + 1 - sz
                 for s in range(sz, last + 1):
-                    if not _owns(s, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
+                    if not owns(s, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
                         n_owned -= 1
                         continue
                     if zf == ZNONE:
@@ -382,6 +365,16 @@ def warp_composite(
                         b3 = np.float64(hconst[bzl, byl, bxl, 3])
                     else:
                         rz_ = s - o_s[2]
+                        if prefetch:
+                            ahead = rz_ + PREFETCH_AHEAD
+                            qx = np.int64(px0 + dpx * ahead)
+                            qy = np.int64(py0 + dpy * ahead)
+                            qz = np.int64(pz0 + dpz * ahead)
+                            prefetch_cell(data, qz, qy, qx)
+                            if table_mode == 2:
+                                prefetch_cell(gpack, qz, qy, qx)
+                            else:
+                                prefetch_cell(normals, qz, qy, qx)
                         b0, b1, b2, b3 = sample(data, px0 + dpx * rz_, py0 + dpy * rz_, pz0 + dpz * rz_, filt, ch,
                                                 vtab, vbase, stab, normals, gpack, gscale,
                                                 table_mode, shade_corners, grey, lut, lut_lo, lut_scale, clear)

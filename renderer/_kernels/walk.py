@@ -1,6 +1,8 @@
 """The warp kernel's walk along one ray: where it meets a box, which octree leaf holds a
-point, where it leaves a leaf, a node or a cube of empty leaves (numba helpers of
-``raycast``; its numpy twin ``raycast_ref`` samples every owned voxel and needs none).
+point, where it leaves a leaf, a node or a cube of empty leaves, and whether it owns a
+screen voxel (the inverse permutation's un-shears); numba helpers of ``raycast``.  Its numpy
+twin ``raycast_ref`` samples every owned voxel, found with ``renderer.view.unpermute_table``,
+and needs none of them.
 
 Coordinates: a ray's point in data index space is ``p0 + t * dp`` per axis (t = screen z
 minus the screen origin's z); a leaf ``b`` of edge ``bsize`` holds [b * bsize, (b + 1) * bsize)
@@ -13,6 +15,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from numba import njit
 
 from . import helper
 
@@ -199,3 +203,33 @@ def box_range(inv_affine, data_off, rx, ry, leaf_box, bsize, nbx, nby, nbz, z0, 
     if b < z_end:
         z_end = min(z_end, int(math.ceil(b)) + 1)
     return z_start, z_end
+
+
+@njit(inline="always")
+def _round(t):
+    # np.floor stays in floating point (one roundsd); math.floor would return an int
+    return np.floor(t + 0.5)
+
+
+@helper
+def unshear(pu, pv, a, b, flip):
+    """Undo one axis rotation's three rounded shears, then its 180-degree flip."""
+    pu = pu - _round(a * pv)
+    pv = pv - _round(b * pu)
+    pu = pu - _round(a * pv)
+    if flip:
+        return -pu, -pv
+    return pu, pv
+
+
+@helper
+def owns(s, zi0, zi1, o_sz, ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
+    """Whether the ray's screen voxel at screen z ``s`` is owned: inside [zi0, zi1] for
+    certain, elsewhere by the inverse permutation's two remaining un-shears."""
+    if zi0 <= s <= zi1:
+        return True
+    qz, qx = unshear(s - o_sz, ux, ay, by, fy)
+    if qx < lo0 or qx >= hi0:
+        return False
+    qy, qz = unshear(uy, qz, ax, bx, fx)
+    return not (qy < lo1 or qy >= hi1 or qz < lo2 or qz >= hi2)
