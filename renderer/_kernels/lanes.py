@@ -59,7 +59,11 @@ class _Vec:
         """Row ``index`` (all but the last axis) of a numeric array whose last axis has at least
         4 entries: its channels 0-3 as <4 x double> (converted as numba converts a scalar of
         that dtype to float64).  One vector load from a C-contiguous array; four scalar loads
-        from any other layout (a brick's view), whose channels need not be adjacent."""
+        from any other layout (a brick's view), whose channels need not be adjacent.
+
+        A C-contiguous table (2-D) must have exactly 4 columns (the kernel checks): its row k
+        starts at element 4 k, a shift, where the general address multiplies k by the
+        table's width on every corner's critical path (the multiplier is a single port)."""
         ary = self.context.make_array(aryty)(self.context, self.b, aryval)
         shape, strides = cgutils.unpack_tuple(self.b, ary.shape), cgutils.unpack_tuple(self.b, ary.strides)
         elt = self.context.get_data_type(aryty.dtype)
@@ -69,7 +73,11 @@ class _Vec:
             return cgutils.get_item_pointer2(self.context, self.b, ary.data, shape, strides, aryty.layout,
                                              [*index, self.context.get_constant(types.intp, c)])
 
-        if aryty.layout == "C":
+        if aryty.layout == "C" and aryty.ndim == 2:
+            k4 = self.b.shl(index[0], ir.Constant(index[0].type, 2))
+            vec = self.b.load(self.b.bitcast(self.b.gep(ary.data, [k4]), velt.as_pointer()),
+                              align=aryty.dtype.bitwidth // 8)
+        elif aryty.layout == "C":
             vec = self.b.load(self.b.bitcast(ptr(0), velt.as_pointer()), align=aryty.dtype.bitwidth // 8)
         else:
             vec = ir.Constant(velt, ir.Undefined)

@@ -190,6 +190,8 @@ def warp_composite(
     """
     if PROJECTION != (mode == MODE_MIP or mode == MODE_MINIP or mode == MODE_AVERAGE):
         raise ValueError("mode is not one this kernel renders: see raycast.kernel_for")
+    if vtab.shape[1] != 4:
+        raise ValueError("vtab must have 4 columns (lanes reads its rows 4 apart)")
     rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
     nzd, nyd, nxd = data.shape[0], data.shape[1], data.shape[2]
