@@ -29,12 +29,13 @@ from __future__ import annotations
 
 import numpy as np
 from llvmlite import ir
-from numba import config, types
+from numba import config, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
 from .normals import PACK_EXP_SHIFT, PACK_MANT, PACK_MASK, PACK_SHIFTS
 from .normals_ref import unpack
+from .shading import _lut_at
 
 
 def tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, w11):
@@ -227,6 +228,22 @@ def _blend_packed(typingctx, data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx
 
 
 @intrinsic
+def _blend_pair(typingctx, tab, i, j, g, f):
+    if not _table(tab):
+        return None
+    sig = types.UniTuple(types.float64, 4)(tab, i, j, g, f)
+
+    def codegen(context, builder, signature, args):
+        v = _Vec(context, builder)
+        ri = v.row(signature.args[0], args[0], _intp(context, builder, signature, args, 1))
+        rj = v.row(signature.args[0], args[0], _intp(context, builder, signature, args, 2))
+        b = builder
+        return v.tuple4(signature, b.fadd(b.fmul(ri, v.splat(args[3])), b.fmul(rj, v.splat(args[4]))))
+
+    return sig, codegen
+
+
+@intrinsic
 def _prefetch_cell(typingctx, arr, z, y, x):
     if not (isinstance(arr, types.Array) and arr.ndim in (3, 4)):
         return None
@@ -292,6 +309,12 @@ def _py_blend_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w
     return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
 
 
+def _py_blend_pair(tab, i, j, g, f):
+    """``blend_pair``: (c0, c1, c2, c3) float64, ``tab[i, c] * g + tab[j, c] * f`` for the
+    channels 0-3 of rows i and j of ``tab`` [K, C >= 4] (a table lookup between two rows)."""
+    return tuple(float(tab[i, c]) * g + float(tab[j, c]) * f for c in range(4))
+
+
 def _py_prefetch_cell(arr, z, y, x):
     """``prefetch_cell``: ask the CPU to bring into its caches the lines of the four rows
     ``arr[z, y, x]``, ``arr[z, y + 1, x]``, ``arr[z + 1, y, x]`` and ``arr[z + 1, y + 1, x]``
@@ -304,8 +327,17 @@ def _py_prefetch_cell(arr, z, y, x):
 if config.DISABLE_JIT:
     blend_rows, blend_voxels = _py_blend_rows, _py_blend_voxels
     blend_shaded_rows, blend_packed = _py_blend_shaded_rows, _py_blend_packed
-    prefetch_cell = _py_prefetch_cell
+    prefetch_cell, blend_pair = _py_prefetch_cell, _py_blend_pair
 else:
     blend_rows, blend_voxels = _blend_rows, _blend_voxels
     blend_shaded_rows, blend_packed = _blend_shaded_rows, _blend_packed
-    prefetch_cell = _prefetch_cell
+    prefetch_cell, blend_pair = _prefetch_cell, _blend_pair
+
+
+@njit(inline="always")
+def lut_rgba4(lut, lut_lo, lut_scale, v):
+    """:func:`renderer._kernels.shading.lut_rgba` for a C-contiguous [K, 4] table (the warp
+    kernel checks), its two rows blended in SIMD lanes (:func:`blend_pair`): the same bits,
+    with two vector loads instead of eight and no multiply by the table's width."""
+    i, j, g, f = _lut_at(lut, lut_lo, lut_scale, v)
+    return blend_pair(lut, i, j, g, f)

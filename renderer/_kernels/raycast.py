@@ -68,9 +68,9 @@ import types
 import numpy as np
 
 from . import follow_sources, threaded
-from .lanes import prefetch_cell
+from .lanes import lut_rgba4, prefetch_cell
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
-from .shading import lut_lookup, lut_rgba, shade_factor  # noqa: F401  (lut_lookup re-exported)
+from .shading import lut_lookup, shade_factor  # noqa: F401  (lut_lookup re-exported)
 from .walk import (RUN_EPS, box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of, leapable, march, owns,
                    unshear)
 
@@ -190,8 +190,8 @@ def warp_composite(
     """
     if PROJECTION != (mode == MODE_MIP or mode == MODE_MINIP or mode == MODE_AVERAGE):
         raise ValueError("mode is not one this kernel renders: see raycast.kernel_for")
-    if vtab.shape[1] != 4:
-        raise ValueError("vtab must have 4 columns (lanes reads its rows 4 apart)")
+    if vtab.shape[1] != 4 or lut.shape[1] != 4:
+        raise ValueError("vtab and lut must have 4 columns (lanes reads their rows 4 apart)")
     rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
     nzd, nyd, nxd = data.shape[0], data.shape[1], data.shape[2]
@@ -402,7 +402,7 @@ def warp_composite(
                             n_owned -= last - s
                             break
                     elif mode == MODE_OVER_POST and not PROJECTION:
-                        cr, cg, cb, a = lut_rgba(lut, lut_lo, lut_scale, b0)
+                        cr, cg, cb, a = lut_rgba4(lut, lut_lo, lut_scale, b0)
                         if a <= 0.0:
                             clear = True
                             continue

@@ -14,9 +14,8 @@ import numpy as np
 from numba import njit
 
 from . import helper
-from .lanes import blend_packed, blend_rows, blend_shaded_rows, blend_voxels, tri
+from .lanes import blend_packed, blend_rows, blend_shaded_rows, blend_voxels, lut_rgba4, tri
 from .normals import PACK_EXP_SHIFT, PACK_MANT, PACK_MASK, PACK_SHIFTS
-from .shading import lut_rgba
 
 FILTER_ZOH = 0
 FILTER_TRILINEAR = 1
@@ -152,7 +151,7 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gpack, gscale
     and if so return before the work only a visible sample needs.  Table mode 1 blends
     alpha alone and, where it is 0, reads no normal (non-negative weights make the shaded
     colours exactly 0 too); table mode 2 looks the scalar up in the post-classification
-    table ``lut`` (``lut_lo``, ``lut_scale``: :func:`renderer._kernels.shading.lut_rgba`)
+    table ``lut`` (``lut_lo``, ``lut_scale``: :func:`renderer._kernels.lanes.lut_rgba4`)
     and, where its opacity is 0, returns no gradient (the caller skips that sample).  Either
     way the visible samples are the same bits.  Testing first pays inside transparent
     stretches and costs a serial dependency inside opaque ones, hence the caller's
@@ -214,7 +213,7 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gpack, gscale
     if table_mode == 2:
         if lazy:
             v0 = _tri_ch(data, 0, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
-            if lut_rgba(lut, lut_lo, lut_scale, v0)[3] <= 0.0:
+            if lut_rgba4(lut, lut_lo, lut_scale, v0)[3] <= 0.0:
                 return v0, 0.0, 0.0, 0.0
         return blend_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11)
     if ch == 1:

@@ -15,8 +15,8 @@ from . import follow_sources
 
 
 @njit(inline="always")
-def lut_rgba(lut, lut_lo, lut_scale, v):
-    """:func:`lut_lookup` returning the 4 float64 values (r, g, b, a) instead of filling an array."""
+def _lut_at(lut, lut_lo, lut_scale, v):
+    """(i, j, g, f): value v lies between rows i and j of ``lut``, with weights g and f."""
     k = lut.shape[0]
     t = (v - lut_lo) * lut_scale
     if not (t > 0.0):  # also catches NaN
@@ -28,7 +28,13 @@ def lut_rgba(lut, lut_lo, lut_scale, v):
         i = k - 2 if k > 1 else 0
     f = t - i
     j = i + 1 if k > 1 else 0
-    g = 1.0 - f
+    return i, j, 1.0 - f, f
+
+
+@njit(inline="always")
+def lut_rgba(lut, lut_lo, lut_scale, v):
+    """:func:`lut_lookup` returning the 4 float64 values (r, g, b, a) instead of filling an array."""
+    i, j, g, f = _lut_at(lut, lut_lo, lut_scale, v)
     return (lut[i, 0] * g + lut[j, 0] * f, lut[i, 1] * g + lut[j, 1] * f,
             lut[i, 2] * g + lut[j, 2] * f, lut[i, 3] * g + lut[j, 3] * f)
 
