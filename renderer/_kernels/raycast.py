@@ -354,7 +354,9 @@ def warp_composite(
                 # ones and, where the ray stops early, the rest of the run
                 n_visit += last + 1 - sz
                 n_owned += last + 1 - sz
+                rzf = (sz - 1) - o_s[2]  # s - o_s[2] as a float, counted (no conversion per sample)
                 for s in range(sz, last + 1):
+                    rzf += 1.0
                     if not owns(s, zi0, zi1, o_s[2], ux, uy, ay, by, fy, ax, bx, fx, lo0, lo1, lo2, hi0, hi1, hi2):
                         n_owned -= 1
                         continue
@@ -366,7 +368,7 @@ def warp_composite(
                         b2 = np.float64(hconst[bzl, byl, bxl, 2])
                         b3 = np.float64(hconst[bzl, byl, bxl, 3])
                     else:
-                        rz_ = s - o_s[2]
+                        rz_ = rzf
                         if prefetch:
                             ahead = rz_ + PREFETCH_AHEAD
                             qx = np.int64(px0 + dpx * ahead)

@@ -46,9 +46,11 @@ def _axis(x, n):
     hi = np.uint64(n - 1)
     if x >= n - 1:
         return hi, hi, 0.0
-    i = np.int64(x)  # x > 0 here, so truncation is floor
-    i0 = np.uint64(i)
-    return i0, i0 + _U1, x - np.float64(i)
+    # x > 0 here, so truncation is floor.  The fraction comes from np.floor, not from the
+    # index converted back: that conversion would wait for the truncation first, and the
+    # weights' latency is the sample's (docs/performance.md, eighteenth round).
+    i0 = np.uint64(np.int64(x))
+    return i0, i0 + _U1, x - np.floor(x)
 
 
 @helper
