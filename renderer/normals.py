@@ -28,13 +28,11 @@ from functools import lru_cache
 import numpy as np
 
 from ._kernels import normals as kern
-from ._kernels import normals_ref
+from ._kernels import normals_ref, readonly
 from . import threads
-from .gradient import gradient
 
 NORMALS = ("exact", "quantized")
 CODES = kern.CODES
-SLAB = 32  # z-slices of gradient held at once while encoding (bounds the float32 scratch)
 
 
 @dataclass(frozen=True)
@@ -96,19 +94,24 @@ def direction_table() -> np.ndarray:
 def encode_region(volume, start, stop, operator: str, backend: str = "numba",
                   packed: bool = False) -> Quantised | Packed:
     """The direction codes (or with ``packed`` the packed gradients) of the data box
-    [start, stop) (x, y, z) of ``volume``, equal to the whole volume's there (each slab's
-    float32 gradient has a one-voxel ghost)."""
+    [start, stop) (x, y, z) of ``volume``, equal to the whole volume's there.  Central
+    differences of an in-memory volume are computed per voxel by the encoding kernel
+    (``gradient_encode``); another operator, or a window of a volume on disk, goes slab
+    by slab through renderer.gradient's float32 array (each slab with a one-voxel ghost).
+    Both give the same words (tests/renderer/test_normals.py)."""
     (x0, y0, z0), (x1, y1, z1) = start, stop
-    n = volume.shape[::-1]
     out = np.empty((z1 - z0, y1 - y0, x1 - x0), dtype=np.uint32 if packed else np.uint16)
     k0 = k0_for(volume)
-    for za in range(z0, z1, SLAB):
-        zb = min(z1, za + SLAB)
-        g0 = (max(0, x0 - 1), max(0, y0 - 1), max(0, za - 1))
-        g1 = (min(n[0], x1 + 1), min(n[1], y1 + 1), min(n[2], zb + 1))
-        g = gradient(volume.data[g0[2]:g1[2], g0[1]:g1[1], g0[0]:g1[0]], volume.spacing, operator)
-        g = g[za - g0[2]:zb - g0[2], y0 - g0[1]:y1 - g0[1], x0 - g0[0]:x1 - g0[0]]
-        threads.run(backend, kern.encode, normals_ref.encode, (np.ascontiguousarray(g), k0, out[za - z0:zb - z0]))
+    off = np.array([z0, y0, x0], dtype=np.int64)
+    if operator == "central" and isinstance(volume.data, np.ndarray):
+        # in one threaded pass, no float32 gradient array (a window of a volume on disk,
+        # renderer.window, is read slab by slab instead)
+        sp = np.asarray(volume.spacing, dtype=np.float32)
+        threads.run(backend, kern.gradient_encode, normals_ref.gradient_encode,
+                    (readonly(volume.data), sp, off, k0, out))
+    else:
+        for za, zb, g in normals_ref.slab_gradients(volume.data, volume.spacing, off, out.shape, operator):
+            threads.run(backend, kern.encode, normals_ref.encode, (np.ascontiguousarray(g), k0, out[za:zb]))
     return wrap(volume, out, packed)
 
 

@@ -113,6 +113,47 @@ def encode(grad, k0, out, part=0, nparts=1):
                 out[z, y, x] = pack_one(gx, gy, gz, k0) if packed else encode_one(gx, gy, gz)
 
 
+@njit(inline="always")
+def _diff(a, b, sp):
+    """The central difference (a - b) / 2 over the spacing ``sp``, in float32 as
+    ``renderer.gradient`` computes it (so the two agree bit for bit)."""
+    return (np.float32(a) - np.float32(b)) * np.float32(0.5) / sp
+
+
+@threaded
+def gradient_encode(data, sp_zyx, off_zyx, k0, out, part=0, nparts=1):
+    """The quantised central-difference gradient of ``data[z, y, x]`` (any real dtype), for
+    this part's share of the slices of ``out``: out[z, y, x] is the voxel data[off + (z, y,
+    x)] (``off_zyx`` int64 [3]), encoded as :func:`encode` does (``out`` uint16: direction
+    codes; uint32: packed words for the lowest exponent ``k0``).
+
+    The gradient is ``renderer.gradient.gradient``'s "central" operator (float32, one-sided
+    at the data's edges, over the spacing ``sp_zyx`` float32 [3]) computed per voxel here
+    instead of as a float32 [.., 3] array first: one pass over the volume, threaded, and
+    no 12 bytes per voxel of scratch."""
+    packed = out.itemsize == 4
+    nzd, nyd, nxd = data.shape
+    nz, ny, nx = out.shape
+    sz, sy, sx = sp_zyx[0], sp_zyx[1], sp_zyx[2]
+    z0, z1 = span(nz, part, nparts)
+    for z in range(z0, z1):
+        zz = off_zyx[0] + z
+        zm = zz - 1 if zz > 0 else 0
+        zp = zz + 1 if zz < nzd - 1 else nzd - 1
+        for y in range(ny):
+            yy = off_zyx[1] + y
+            ym = yy - 1 if yy > 0 else 0
+            yp = yy + 1 if yy < nyd - 1 else nyd - 1
+            for x in range(nx):
+                xx = off_zyx[2] + x
+                xm = xx - 1 if xx > 0 else 0
+                xp = xx + 1 if xx < nxd - 1 else nxd - 1
+                gx = np.float64(_diff(data[zz, yy, xp], data[zz, yy, xm], sx))
+                gy = np.float64(_diff(data[zz, yp, xx], data[zz, ym, xx], sy))
+                gz = np.float64(_diff(data[zp, yy, xx], data[zm, yy, xx], sz))
+                out[z, y, x] = pack_one(gx, gy, gz, k0) if packed else encode_one(gx, gy, gz)
+
+
 # The per-frame table stays a parfor: as a ``threaded`` plain function it was slower per
 # frame (docs/performance.md, sixth round).
 @njit(parallel=True, cache=True)
@@ -130,4 +171,4 @@ def shading_table(directions, light, ka, kd, ks, shininess, out):
     out[FLAT, 1] = 0.0
 
 
-follow_sources(encode, shading_table)
+follow_sources(encode, gradient_encode, shading_table)

@@ -4,7 +4,32 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..gradient import gradient
 from .normals import FLAT, PACK_EXP_SHIFT, PACK_EXPONENTS, PACK_FLAT, PACK_MANT, PACK_MASK, PACK_SHIFTS, Q
+
+SLAB = 32  # z-slices of gradient held at once (bounds the float32 scratch)
+
+
+def slab_gradients(data, sp_zyx, off_zyx, shape_zyx, operator):
+    """(za, zb, g) per slab of at most ``SLAB`` slices of the box of ``shape_zyx`` voxels
+    at ``off_zyx`` of ``data[z, y, x]``: g float32 [zb - za, ny, nx, 3] is the gradient
+    there (``renderer.gradient``), equal to the whole volume's (each slab is computed with a
+    one-voxel ghost where the data goes on)."""
+    (oz, oy, ox), (nz, ny, nx) = off_zyx, shape_zyx
+    dz, dy, dx = data.shape
+    for za in range(0, nz, SLAB):
+        zb = min(nz, za + SLAB)
+        g0 = (max(0, oz + za - 1), max(0, oy - 1), max(0, ox - 1))
+        g1 = (min(dz, oz + zb + 1), min(dy, oy + ny + 1), min(dx, ox + nx + 1))
+        g = gradient(data[g0[0]:g1[0], g0[1]:g1[1], g0[2]:g1[2]], sp_zyx, operator)
+        yield za, zb, g[oz + za - g0[0]:oz + zb - g0[0], oy - g0[1]:oy + ny - g0[1], ox - g0[2]:ox + nx - g0[2]]
+
+
+def gradient_encode(data, sp_zyx, off_zyx, k0, out):
+    """Twin of the kernel: ``renderer.gradient``'s central differences, slab by slab, then
+    :func:`encode`."""
+    for za, zb, g in slab_gradients(data, np.asarray(sp_zyx, np.float64), off_zyx, out.shape, "central"):
+        encode(g, k0, out[za:zb])
 
 
 def _sign(v):

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from renderer import normals
+from renderer.gradient import gradient
 from renderer._kernels import normals as nk, normals_ref
 from renderer.params import RenderParams
 from renderer.pipeline import render
@@ -125,6 +126,27 @@ def test_encode_region_equals_the_whole_volume_codes(packed):
     full_sobel = normals.encode_region(vol, (0, 0, 0), vol.shape[::-1], "sobel", packed=packed)
     assert np.array_equal(part.codes, full_sobel.codes[30:60, 20:90, 10:70])
     assert whole.nbytes == (4 if packed else 2) * vol.data.size  # the per-worker cache per voxel
+
+
+@pytest.mark.nojit
+@pytest.mark.parametrize("packed", [False, True])
+@pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float32, np.float64])
+@pytest.mark.parametrize("shape", [(5, 7, 6), (1, 4, 9), (6, 1, 1)])
+def test_fused_gradient_codes_equal_the_float32_gradient_array_path(rng, packed, dtype, shape):
+    """The one-pass kernel (central differences per voxel, threaded) gives the same words as
+    renderer.gradient's float32 array of the whole volume, encoded; for a region, and for
+    axes of one voxel (one-sided differences of nothing)."""
+    data = (rng.normal(size=shape) * 40).astype(dtype)
+    vol = Volume(data, spacing=(1.25, 0.5, 0.8))
+    out = np.empty(shape, np.uint32 if packed else np.uint16)
+    normals_ref.encode(gradient(data, vol.spacing, "central"), normals.k0_for(vol), out)
+    for backend in ("numba", "numpy"):
+        got = normals.encode_region(vol, (0, 0, 0), shape[::-1], "central", backend, packed=packed)
+        assert np.array_equal(got.codes, out), backend
+    nz, ny, nx = shape
+    box = ((nx // 3, ny // 2, nz // 2), (nx, ny, nz))
+    part = normals.encode_region(vol, *box, "central", packed=packed)
+    assert np.array_equal(part.codes, out[nz // 2:, ny // 2:, nx // 3:])
 
 
 @pytest.fixture(scope="module")
