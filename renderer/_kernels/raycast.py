@@ -69,6 +69,7 @@ import numpy as np
 
 from . import follow_sources, threaded
 from .lanes import lut_rgba4, prefetch_cell
+from .normals import PACK_EXPONENTS
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, shade_factor  # noqa: F401  (lut_lookup re-exported)
 from .walk import (RUN_EPS, box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of, leapable, march, owns,
@@ -206,6 +207,13 @@ def warp_composite(
     elif mode == MODE_OVER_POST and shading and gscale.shape[0] > 0:
         table_mode = 2
     shade_corners = table_mode == 1 and shading
+    # the per-voxel arrays are read at data's indices and gscale at every exponent, unchecked
+    if table_mode == 2 and (gpack.shape[0] != nzd or gpack.shape[1] != nyd or gpack.shape[2] != nxd):
+        raise ValueError("gpack must have data's shape [nz, ny, nx]")
+    if shade_corners and (normals.shape[0] != nzd or normals.shape[1] != nyd or normals.shape[2] != nxd):
+        raise ValueError("normals must have data's shape [nz, ny, nx]")
+    if table_mode == 2 and gscale.shape[0] < PACK_EXPONENTS:
+        raise ValueError("gscale must hold a weight for each of the 32 exponents")
     prefetch = filt == FILTER_TRILINEAR and (table_mode == 2 or shade_corners)
     composite = not PROJECTION
     lo0, lo1, lo2 = lo[0] - o[0], lo[1] - o[1], lo[2] - o[2]  # owned box about the origin

@@ -106,6 +106,36 @@ def test_each_mode_runs_on_its_kernel_and_the_other_kernel_refuses_it(mode, monk
         warp_composite(data, g, mode, 1, window=window, ert=1.0)
 
 
+@pytest.mark.parametrize("bad", ["vtab", "lut", "codes", "packed", "scales"])
+def test_the_kernel_refuses_tables_it_would_read_out_of_bounds(bad, monkeypatch):
+    """The kernel reads its tables and per-voxel arrays without bounds checks, so a table of
+    the wrong width, a normals array of another shape or too few exponent weights raise."""
+    from renderer import normals
+
+    g = make_geometry((6, 7, 8), View(30, -20, 75))
+    data = np.full((6, 7, 8, 1), 3, np.uint8)
+    window = (0, 0, g.image_shape[0], g.image_shape[1])
+    vtab = np.full((8, 4), 0.1)
+    lut = np.full((4, 4), 0.1, np.float32)
+    kw = dict(window=window, ert=1.0, vtab=vtab, lut=lut, lut_scale=0.5)
+    if bad == "vtab":
+        kw["vtab"] = vtab[:, :3].copy()
+    elif bad == "lut":
+        kw.update(lut=lut[:, :3].copy(), vtab=None)
+    elif bad == "codes":
+        codes = normals.Quantised(np.zeros((6, 7, 7), np.uint16))
+        kw.update(shading=True, quant=codes, stab=np.ones((65536, 2), np.float32))
+    else:
+        words = np.zeros((6, 7, 8 if bad == "scales" else 9), np.uint32)
+        if bad == "scales":
+            monkeypatch.setattr(normals.Packed, "scales", lambda self: np.ones(31))
+        kw.update(shading=True, vtab=None, quant=normals.Packed(words, -10))
+    mode = raycast.MODE_OVER_PRE if kw.get("vtab") is not None else raycast.MODE_OVER_POST
+    why = {"vtab": "columns", "lut": "columns", "codes": "normals must", "packed": "gpack must", "scales": "exponents"}
+    with pytest.raises(ValueError, match=why[bad]):
+        warp_composite(data, g, mode, 1, **kw)
+
+
 def test_pps_kernels_equal_numpy(rng):
     vol = rng.uniform(0, 200, (6, 7, 8)).astype(np.float32)
     tf = preset("mri_head", 0.0, 200.0, {"p50": 20, "p75": 50, "p90": 90, "p98": 150, "p99": 180})
