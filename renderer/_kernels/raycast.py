@@ -33,12 +33,10 @@ The walk's helpers are in :mod:`renderer._kernels.walk`.  A run ends 1e-7 of a s
 before the exit, so a sample on a face is re-tested on its own.  Homogeneous leaves yield
 their constant.
 
-Prefetching.  A shaded trilinear sample reads 8 corners in each of two arrays (the scalars,
-and the normal codes or the packed gradients) on four rows of two z-slices, and its ray's
-next slice is rarely in the first-level cache yet.  So, shaded, each sample first asks for
-the cell of the sample ``PREFETCH_AHEAD`` steps on (:func:`renderer._kernels.lanes.prefetch_cell`,
-a hint that changes no value).  Unshaded and projection rays read one small array and do
-not gain from it (docs/performance.md, eighteenth round).
+Prefetching.  A shaded trilinear sample reads 8 corners of two arrays (the scalars and the
+normal codes or packed gradients), whose next slice is rarely in the L1 yet, so it first asks
+for the cell ``PREFETCH_AHEAD`` steps on (:func:`renderer._kernels.lanes.prefetch_cell`, a
+hint).  Unshaded and projection rays did not gain (docs/performance.md, eighteenth round).
 
 Data and modes (``MODE_*``); the accumulator channels of ``out[row, col, :]``:
   OVER_PRE   data [.., 4] premultiplied (r, g, b, a) per voxel, or data [.., 1] integer
@@ -191,7 +189,7 @@ def warp_composite(
     """
     if PROJECTION != (mode == MODE_MIP or mode == MODE_MINIP or mode == MODE_AVERAGE):
         raise ValueError("mode is not one this kernel renders: see raycast.kernel_for")
-    if vtab.shape[1] != 4 or lut.shape[1] != 4:
+    if vtab.shape[1] != 4 or lut.shape[1] != 4:  # these and the checks below: reads unchecked
         raise ValueError("vtab and lut must have 4 columns (lanes reads their rows 4 apart)")
     rows, cols = out.shape[0], out.shape[1]
     ch = data.shape[3]
@@ -207,7 +205,6 @@ def warp_composite(
     elif mode == MODE_OVER_POST and shading and gscale.shape[0] > 0:
         table_mode = 2
     shade_corners = table_mode == 1 and shading
-    # the per-voxel arrays are read at data's indices and gscale at every exponent, unchecked
     if table_mode == 2 and (gpack.shape[0] != nzd or gpack.shape[1] != nyd or gpack.shape[2] != nxd):
         raise ValueError("gpack must have data's shape [nz, ny, nx]")
     if shade_corners and (normals.shape[0] != nzd or normals.shape[1] != nyd or normals.shape[2] != nxd):
