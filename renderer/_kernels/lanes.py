@@ -35,7 +35,7 @@ from numba.extending import intrinsic
 
 from .normals import PACK_EXP_SHIFT, PACK_MANT, PACK_MASK, PACK_SHIFTS
 from .normals_ref import unpack
-from .shading import _lut_at
+from .shading import lut_at
 
 
 def tri(d000, d001, d010, d011, d100, d101, d110, d111, gx, fx, w00, w01, w10, w11):
@@ -271,7 +271,9 @@ def _prefetch_cell(typingctx, arr, z, y, x):
 
 def _py_blend_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
     """``blend_rows``: (c0, c1, c2, c3) float64, channels 0-3 of the rows k0..k7 of ``tab``
-    [V, C >= 4] (the 8 corners' table rows, in corner order) blended with the weights."""
+    [V, 4] (the 8 corners' table rows, in corner order) blended with the weights.  (Any
+    C >= 4 here and in a non-contiguous view; the compiled version reads a C-contiguous
+    table's rows 4 apart: ``_Vec.row``.)"""
     rows = [np.asarray(tab[k, :4], dtype=np.float64) for k in (k0, k1, k2, k3, k4, k5, k6, k7)]
     return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
 
@@ -311,7 +313,8 @@ def _py_blend_packed(data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx, w00, w
 
 def _py_blend_pair(tab, i, j, g, f):
     """``blend_pair``: (c0, c1, c2, c3) float64, ``tab[i, c] * g + tab[j, c] * f`` for the
-    channels 0-3 of rows i and j of ``tab`` [K, C >= 4] (a table lookup between two rows)."""
+    channels 0-3 of rows i and j of ``tab`` [K, 4] (a table lookup between two rows; the
+    same contract as ``blend_rows``)."""
     return tuple(float(tab[i, c]) * g + float(tab[j, c]) * f for c in range(4))
 
 
@@ -339,5 +342,5 @@ def lut_rgba4(lut, lut_lo, lut_scale, v):
     """:func:`renderer._kernels.shading.lut_rgba` for a C-contiguous [K, 4] table (the warp
     kernel checks), its two rows blended in SIMD lanes (:func:`blend_pair`): the same bits,
     with two vector loads instead of eight and no multiply by the table's width."""
-    i, j, g, f = _lut_at(lut, lut_lo, lut_scale, v)
+    i, j, g, f = lut_at(lut, lut_lo, lut_scale, v)
     return blend_pair(lut, i, j, g, f)

@@ -15,7 +15,7 @@ from . import follow_sources
 
 
 @njit(inline="always")
-def _lut_at(lut, lut_lo, lut_scale, v):
+def lut_at(lut, lut_lo, lut_scale, v):
     """(i, j, g, f): value v lies between rows i and j of ``lut``, with weights g and f."""
     k = lut.shape[0]
     t = (v - lut_lo) * lut_scale
@@ -34,7 +34,7 @@ def _lut_at(lut, lut_lo, lut_scale, v):
 @njit(inline="always")
 def lut_rgba(lut, lut_lo, lut_scale, v):
     """:func:`lut_lookup` returning the 4 float64 values (r, g, b, a) instead of filling an array."""
-    i, j, g, f = _lut_at(lut, lut_lo, lut_scale, v)
+    i, j, g, f = lut_at(lut, lut_lo, lut_scale, v)
     return (lut[i, 0] * g + lut[j, 0] * f, lut[i, 1] * g + lut[j, 1] * f,
             lut[i, 2] * g + lut[j, 2] * f, lut[i, 3] * g + lut[j, 3] * f)
 
