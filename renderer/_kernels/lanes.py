@@ -84,6 +84,39 @@ class _Vec:
             vec = ir.Constant(velt, ir.Undefined)
             for c in range(4):
                 vec = self.b.insert_element(vec, self.b.load(ptr(c)), ir.Constant(self.i32, c))
+        return self._widen(aryty, vec)
+
+    def value_row(self, aryty, aryval, vbase, v, vty):
+        """Row ``v - vbase`` of a table (``v`` a stored integer value of numba type ``vty``,
+        ``vbase`` intp) as ``row`` gives it.  In a C-contiguous table the row starts at byte
+        (data - vbase * rowbytes) + v * rowbytes: the first term is the same for every corner
+        and sample, so LLVM computes it once outside the loops, and no subtraction is left per
+        corner."""
+        vi = self.context.cast(self.b, v, vty, types.intp)
+        if not (aryty.layout == "C" and aryty.ndim == 2):
+            return self.row(aryty, aryval, self.b.sub(vi, vbase))
+        return self._widen(aryty, self.b.load(self._value_ptr(aryty, aryval, vbase, vi, 4), align=aryty.dtype.bitwidth // 8))
+
+    def value_alpha(self, aryty, aryval, vbase, v, vty):
+        """Channel 3 of row ``v - vbase`` (as ``value_row``), as float64."""
+        vi = self.context.cast(self.b, v, vty, types.intp)
+        if not (aryty.layout == "C" and aryty.ndim == 2):
+            x = self.item(aryty, aryval, self.b.sub(vi, vbase), self.context.get_constant(types.intp, 3))
+        else:
+            x = self.b.load(self._value_ptr(aryty, aryval, vbase, vi, 1, 3))
+        return self.context.cast(self.b, x, aryty.dtype, types.float64)
+
+    def _value_ptr(self, aryty, aryval, vbase, vi, lanes, channel=0):
+        i64 = ir.IntType(64)
+        ary = self.context.make_array(aryty)(self.context, self.b, aryval)
+        elt = self.context.get_data_type(aryty.dtype)
+        size = aryty.dtype.bitwidth // 8
+        rowbytes = ir.Constant(i64, 4 * size)
+        base = self.b.sub(self.b.ptrtoint(ary.data, i64), self.b.mul(vbase, rowbytes))
+        at = self.b.add(base, self.b.add(self.b.mul(vi, rowbytes), ir.Constant(i64, channel * size)))
+        return self.b.inttoptr(at, (ir.VectorType(elt, lanes) if lanes > 1 else elt).as_pointer())
+
+    def _widen(self, aryty, vec):
         if aryty.dtype == types.float64:
             return vec
         if isinstance(aryty.dtype, types.Float):
@@ -134,16 +167,46 @@ def _intp(context, builder, signature, args, i):
     return context.cast(builder, args[i], signature.args[i], types.intp)
 
 
+def _values(context, builder, signature, args, first):
+    """The intp ``vbase`` at ``args[first]`` and the 8 (value, numba type) pairs after it."""
+    vb = _intp(context, builder, signature, args, first)
+    return vb, [(args[first + 1 + i], signature.args[first + 1 + i]) for i in range(8)]
+
+
 @intrinsic
-def _blend_rows(typingctx, tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
+def _blend_rows(typingctx, tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
     if not _table(tab):
         return None
-    sig = types.UniTuple(types.float64, 4)(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11)
+    sig = types.UniTuple(types.float64, 4)(tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11)
 
     def codegen(context, builder, signature, args):
         v = _Vec(context, builder)
-        rows = [v.row(signature.args[0], args[0], _intp(context, builder, signature, args, 1 + i)) for i in range(8)]
-        return v.tuple4(signature, v.blend(rows, *args[9:15]))
+        vb, values = _values(context, builder, signature, args, 1)
+        rows = [v.value_row(signature.args[0], args[0], vb, x, xty) for x, xty in values]
+        return v.tuple4(signature, v.blend(rows, *args[10:16]))
+
+    return sig, codegen
+
+
+@intrinsic
+def _blend_alpha(typingctx, tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
+    if not _table(tab):
+        return None
+    sig = types.float64(tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11)
+
+    def codegen(context, builder, signature, args):
+        v = _Vec(context, builder)
+        vb, values = _values(context, builder, signature, args, 1)
+        d = [v.value_alpha(signature.args[0], args[0], vb, x, xty) for x, xty in values]
+        gx, fx, w00, w01, w10, w11 = args[10:16]
+        b = builder
+
+        def pair(p, q, w):
+            return b.fmul(b.fadd(b.fmul(p, gx), b.fmul(q, fx)), w)
+
+        acc = b.fadd(pair(d[0], d[1], w00), pair(d[2], d[3], w01))
+        acc = b.fadd(acc, pair(d[4], d[5], w10))
+        return b.fadd(acc, pair(d[6], d[7], w11))
 
     return sig, codegen
 
@@ -165,23 +228,24 @@ def _blend_voxels(typingctx, data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10
 
 
 @intrinsic
-def _blend_shaded_rows(typingctx, tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
+def _blend_shaded_rows(typingctx, tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
                        s0, s1, s2, s3, s4, s5, s6, s7, gx, fx, w00, w01, w10, w11):
     if not _table(tab):
         return None
-    sig = types.UniTuple(types.float64, 4)(tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
-                                           s0, s1, s2, s3, s4, s5, s6, s7, gx, fx, w00, w01, w10, w11)
+    sig = types.UniTuple(types.float64, 4)(tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6,
+                                           f7, s0, s1, s2, s3, s4, s5, s6, s7, gx, fx, w00, w01, w10, w11)
 
     def codegen(context, builder, signature, args):
         v = _Vec(context, builder)
+        vb, values = _values(context, builder, signature, args, 1)
         corners = []
-        for i in range(8):
-            row = v.row(signature.args[0], args[0], _intp(context, builder, signature, args, 1 + i))
+        for i, (x, xty) in enumerate(values):
+            row = v.value_row(signature.args[0], args[0], vb, x, xty)
             a = v.splat(v.lane(row, 3))
-            c = builder.fadd(builder.fmul(row, v.splat(args[9 + i])), builder.fmul(a, v.splat(args[17 + i])))
+            c = builder.fadd(builder.fmul(row, v.splat(args[10 + i])), builder.fmul(a, v.splat(args[18 + i])))
             c = builder.select(builder.fcmp_ordered("<", c, a), c, a)
             corners.append(v.with_lane3(c, row))
-        return v.tuple4(signature, v.blend(corners, *args[25:31]))
+        return v.tuple4(signature, v.blend(corners, *args[26:32]))
 
     return sig, codegen
 
@@ -269,13 +333,24 @@ def _prefetch_cell(typingctx, arr, z, y, x):
     return sig, codegen
 
 
-def _py_blend_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
-    """``blend_rows``: (c0, c1, c2, c3) float64, channels 0-3 of the rows k0..k7 of ``tab``
-    [V, 4] (the 8 corners' table rows, in corner order) blended with the weights.  (Any
-    C >= 4 here and in a non-contiguous view; the compiled version reads a C-contiguous
-    table's rows 4 apart: ``_Vec.row``.)"""
-    rows = [np.asarray(tab[k, :4], dtype=np.float64) for k in (k0, k1, k2, k3, k4, k5, k6, k7)]
+def _py_rows(tab, vbase, values):
+    return [np.asarray(tab[int(k) - vbase, :4], dtype=np.float64) for k in values]
+
+
+def _py_blend_rows(tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
+    """``blend_rows``: (c0, c1, c2, c3) float64, channels 0-3 of the rows ``k - vbase`` of
+    ``tab`` [V, 4] (k0..k7: the 8 corners' stored integer values, in corner order) blended with
+    the weights.  (Any C >= 4 here and in a non-contiguous view; the compiled version reads a
+    C-contiguous table's rows 4 apart: ``_Vec.value_row``.)"""
+    rows = _py_rows(tab, vbase, (k0, k1, k2, k3, k4, k5, k6, k7))
     return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
+
+
+def _py_blend_alpha(tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, w00, w01, w10, w11):
+    """``blend_alpha``: channel 3 of ``blend_rows`` alone (the scalar blend of the corners'
+    alphas), float64."""
+    rows = _py_rows(tab, vbase, (k0, k1, k2, k3, k4, k5, k6, k7))
+    return float(tri(*(r[3] for r in rows), gx, fx, w00, w01, w10, w11))
 
 
 def _py_blend_voxels(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
@@ -286,14 +361,14 @@ def _py_blend_voxels(data, z0, z1, y0, y1, x0, x1, gx, fx, w00, w01, w10, w11):
     return tuple(float(c) for c in tri(*rows, gx, fx, w00, w01, w10, w11))
 
 
-def _py_blend_shaded_rows(tab, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
+def _py_blend_shaded_rows(tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, f0, f1, f2, f3, f4, f5, f6, f7,
                           s0, s1, s2, s3, s4, s5, s6, s7, gx, fx, w00, w01, w10, w11):
     """``blend_shaded_rows``: as ``blend_rows`` for premultiplied rows (r, g, b, a) shaded per
     corner first: corner i's colour is ``min(c f_i + a s_i, a)`` per channel (f: ambient +
     diffuse, s: specular, from the frame's table of its normal code), its alpha unchanged."""
     corners = []
-    for k, f, s in zip((k0, k1, k2, k3, k4, k5, k6, k7), (f0, f1, f2, f3, f4, f5, f6, f7), (s0, s1, s2, s3, s4, s5, s6, s7)):
-        row = np.asarray(tab[k, :4], dtype=np.float64)
+    for row, f, s in zip(_py_rows(tab, vbase, (k0, k1, k2, k3, k4, k5, k6, k7)), (f0, f1, f2, f3, f4, f5, f6, f7),
+                         (s0, s1, s2, s3, s4, s5, s6, s7)):
         a = row[3]
         c = row * f + a * s
         c = np.where(c < a, c, a)
@@ -328,11 +403,11 @@ def _py_prefetch_cell(arr, z, y, x):
 
 
 if config.DISABLE_JIT:
-    blend_rows, blend_voxels = _py_blend_rows, _py_blend_voxels
+    blend_rows, blend_alpha, blend_voxels = _py_blend_rows, _py_blend_alpha, _py_blend_voxels
     blend_shaded_rows, blend_packed = _py_blend_shaded_rows, _py_blend_packed
     prefetch_cell, blend_pair = _py_prefetch_cell, _py_blend_pair
 else:
-    blend_rows, blend_voxels = _blend_rows, _blend_voxels
+    blend_rows, blend_alpha, blend_voxels = _blend_rows, _blend_alpha, _blend_voxels
     blend_shaded_rows, blend_packed = _blend_shaded_rows, _blend_packed
     prefetch_cell, blend_pair = _prefetch_cell, _blend_pair
 

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from . import helper
-from .lanes import blend_packed, blend_rows, blend_shaded_rows, blend_voxels, lut_rgba4, tri
+from .lanes import blend_alpha, blend_packed, blend_rows, blend_shaded_rows, blend_voxels, lut_rgba4, tri
 from .normals import PACK_EXP_SHIFT, PACK_MANT, PACK_MASK, PACK_SHIFTS
 
 FILTER_ZOH = 0
@@ -188,25 +188,19 @@ def sample(data, px, py, pz, filt, ch, vtab, vbase, stab, normals, gpack, gscale
     w10 = (1.0 - fy) * fz
     w11 = fy * fz
     if table_mode == 1:
-        k000 = _row(data[z0, y0, x0, 0], vbase)
-        k001 = _row(data[z0, y0, x1, 0], vbase)
-        k010 = _row(data[z0, y1, x0, 0], vbase)
-        k011 = _row(data[z0, y1, x1, 0], vbase)
-        k100 = _row(data[z1, y0, x0, 0], vbase)
-        k101 = _row(data[z1, y0, x1, 0], vbase)
-        k110 = _row(data[z1, y1, x0, 0], vbase)
-        k111 = _row(data[z1, y1, x1, 0], vbase)
+        # the corners' stored values; the blends find their table rows (value - vbase)
+        v000, v001, v010, v011 = data[z0, y0, x0, 0], data[z0, y0, x1, 0], data[z0, y1, x0, 0], data[z0, y1, x1, 0]
+        v100, v101, v110, v111 = data[z1, y0, x0, 0], data[z1, y0, x1, 0], data[z1, y1, x0, 0], data[z1, y1, x1, 0]
         if not shade_corners:
-            return blend_rows(vtab, k000, k001, k010, k011, k100, k101, k110, k111, gx, fx, w00, w01, w10, w11)
+            return blend_rows(vtab, vbase, v000, v001, v010, v011, v100, v101, v110, v111, gx, fx, w00, w01, w10, w11)
         if lazy:
-            a = _tri(vtab[k000, 3], vtab[k001, 3], vtab[k010, 3], vtab[k011, 3],
-                     vtab[k100, 3], vtab[k101, 3], vtab[k110, 3], vtab[k111, 3], gx, fx, w00, w01, w10, w11)
+            a = blend_alpha(vtab, vbase, v000, v001, v010, v011, v100, v101, v110, v111, gx, fx, w00, w01, w10, w11)
             if a <= 0.0:
                 return 0.0, 0.0, 0.0, a
         n000, n001, n010, n011 = normals[z0, y0, x0], normals[z0, y0, x1], normals[z0, y1, x0], normals[z0, y1, x1]
         n100, n101, n110, n111 = normals[z1, y0, x0], normals[z1, y0, x1], normals[z1, y1, x0], normals[z1, y1, x1]
         return blend_shaded_rows(
-            vtab, k000, k001, k010, k011, k100, k101, k110, k111,
+            vtab, vbase, v000, v001, v010, v011, v100, v101, v110, v111,
             np.float64(stab[n000, 0]), np.float64(stab[n001, 0]), np.float64(stab[n010, 0]), np.float64(stab[n011, 0]),
             np.float64(stab[n100, 0]), np.float64(stab[n101, 0]), np.float64(stab[n110, 0]), np.float64(stab[n111, 0]),
             np.float64(stab[n000, 1]), np.float64(stab[n001, 1]), np.float64(stab[n010, 1]), np.float64(stab[n011, 1]),

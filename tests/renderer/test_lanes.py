@@ -29,9 +29,15 @@ def _scalar_rows(tab, k, w):
 
 
 @njit
-def _lane_rows(tab, k, w):
-    r = lanes.blend_rows(tab, k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], w[0], w[1], w[2], w[3], w[4], w[5])
+def _lane_rows(tab, vbase, v, w):
+    r = lanes.blend_rows(tab, vbase, v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], w[0], w[1], w[2], w[3], w[4], w[5])
     return np.array([r[0], r[1], r[2], r[3]])
+
+
+@njit
+def _lane_alpha(tab, vbase, v, w):
+    return lanes.blend_alpha(tab, vbase, v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], w[0], w[1], w[2], w[3], w[4],
+                             w[5])
 
 
 @njit
@@ -51,8 +57,8 @@ def _scalar_shaded(tab, k, f, s, w):
 
 
 @njit
-def _lane_shaded(tab, k, f, s, w):
-    r = lanes.blend_shaded_rows(tab, k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7],
+def _lane_shaded(tab, vbase, k, f, s, w):
+    r = lanes.blend_shaded_rows(tab, vbase, k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7],
                                 f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7],
                                 s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], w[0], w[1], w[2], w[3], w[4], w[5])
     return np.array([r[0], r[1], r[2], r[3]])
@@ -106,17 +112,25 @@ def _weights(rng):
     return np.array([1.0 - fx, fx, (1.0 - fy) * (1.0 - fz), fy * (1.0 - fz), (1.0 - fy) * fz, fy * fz])
 
 
-@pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_blend_rows_is_the_scalar_blend_bit_for_bit(dtype):
+# (table dtype, stored value dtype, vbase): the table's row of value v is v - vbase
+_TABLES = [(np.float64, np.uint8, 0), (np.float32, np.uint8, 0), (np.float64, np.int16, -20),
+           (np.float64, np.uint16, 1000)]
+
+
+@pytest.mark.parametrize("dtype, vdtype, vbase", _TABLES)
+def test_blend_rows_is_the_scalar_blend_bit_for_bit(dtype, vdtype, vbase):
     rng = np.random.default_rng(1)
-    tab = rng.random((300, 4)).astype(dtype)
+    tab = rng.random((256, 4)).astype(dtype)
     tab[:20] = 0.0  # empty rows, as a TF's transparent values
     for _ in range(2000):
-        k = rng.integers(0, 300, 8).astype(np.uint64)
+        k = rng.integers(0, 256, 8)
+        v = (k + vbase).astype(vdtype)  # the stored values whose rows are k
         w = _weights(rng)
-        got = _lane_rows(tab, k, w)
-        assert np.array_equal(got, _scalar_rows(tab, k, w))
-        assert np.array_equal(got, np.array(lanes._py_blend_rows(tab, *k, *w)))
+        got = _lane_rows(tab, vbase, v, w)
+        assert np.array_equal(got, _scalar_rows(tab, k.astype(np.uint64), w))
+        assert np.array_equal(got, np.array(lanes._py_blend_rows(tab, vbase, *v, *w)))
+        alpha = _lane_alpha(tab, vbase, v, w)
+        assert alpha == got[3] and alpha == lanes._py_blend_alpha(tab, vbase, *v, *w)
 
 
 def test_blend_shaded_rows_clamps_colour_to_alpha_and_keeps_alpha():
@@ -128,13 +142,15 @@ def test_blend_shaded_rows_clamps_colour_to_alpha_and_keeps_alpha():
         f = rng.random(8) * 1.5  # ambient + diffuse up to 1.5: some corners clamp at alpha
         s = rng.random(8) * 0.5
         w = _weights(rng)
-        got = _lane_shaded(tab, k, f, s, w)
+        vbase = int(rng.integers(-5, 5))
+        v = (k.astype(np.int64) + vbase).astype(np.int16)
+        got = _lane_shaded(tab, vbase, v, f, s, w)
         assert np.array_equal(got, _scalar_shaded(tab, k, f, s, w))
-        assert np.array_equal(got, np.array(lanes._py_blend_shaded_rows(tab, *k, *f, *s, *w)))
+        assert np.array_equal(got, np.array(lanes._py_blend_shaded_rows(tab, vbase, *v, *f, *s, *w)))
     # alpha is the plain blend of the corners' alphas, whatever the shading
     k = np.arange(8, dtype=np.uint64)
     w = _weights(rng)
-    assert _lane_shaded(tab, k, np.full(8, 9.0), np.full(8, 9.0), w)[3] == _scalar_rows(tab, k, w)[3]
+    assert _lane_shaded(tab, 0, k, np.full(8, 9.0), np.full(8, 9.0), w)[3] == _scalar_rows(tab, k, w)[3]
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint8, np.int16])
@@ -192,6 +208,6 @@ def test_nan_rows_propagate_like_the_scalar_blend():
     tab[3, 1] = np.nan
     k = np.arange(8, dtype=np.uint64)
     w = _weights(np.random.default_rng(4))
-    got, want = _lane_rows(tab, k, w), _scalar_rows(tab, k, w)
+    got, want = _lane_rows(tab, 0, k, w), _scalar_rows(tab, k, w)
     assert np.isnan(got[1]) and np.isnan(want[1])
     assert np.array_equal(np.delete(got, 1), np.delete(want, 1))
