@@ -115,7 +115,7 @@ def ct_memory(tmp: Path, ct: np.ndarray, name: str, frames: int = 3) -> None:
     rs = start_render_server(tmp / name, [str(path)], workers=2, queue_length=8)
     try:
         vol = next(v for v in rs.status()["volumes"] if v != "mri_head")
-        print("| frame | first ms (X-Render-Ms) | steady ms (median of 3) | stages of the first |\n|---|---|---|---|")
+        print("| frame | first ms (X-Render-Ms) | steady ms (median of 3) | stages of the first (ms) |\n|---|---|---|---|")
         kinds = (("unshaded", {"tf": RAMP, "ert": 0.95}),
                  ("shaded", {"tf": RAMP, "ert": 0.95, "shading": True}),
                  ("shaded post", {"tf": RAMP, "ert": 0.95, "shading": True, "classification": "post"}),
@@ -126,7 +126,8 @@ def ct_memory(tmp: Path, ct: np.ndarray, name: str, frames: int = 3) -> None:
                 m = rs.render(vol, {"rx": 30.0 + i, "ry": 20.0, "rz": 10.0, **params}, "png", 512)
                 if m.type != MsgType.IMAGE:
                     raise RuntimeError(m.header)
-                ms.append((m.header["render_ms"], m.header.get("stages_header", "")))
+                ms.append((m.header["render_ms"], ", ".join(f"{st['name']}={st['status']} {st.get('ms', 0):.0f} ms"
+                                                            for st in m.header.get("stages", []))))
             print(f"| {label} | {ms[0][0]:.0f} | {statistics.median(x[0] for x in ms[1:]):.0f} | {ms[0][1]} |")
         print("\n| after | process | RSS MiB | PSS MiB | of it shared memory (the volume, its derived blocks) MiB | private + caches MiB |\n|---|---|---|---|---|---|")
         _memory_rows(rs, "the frames above, one after another")
