@@ -24,10 +24,10 @@ _inlinecopy.install()
 _flagvalues.install()
 
 
-def threaded(fn):
+def threaded(fn=None, *, contract: bool = False):
     """Decorator of a kernel entry point that ``renderer.threads`` runs in parts, one per
     thread: its last two parameters are ``part, nparts`` (which share of the work this call
-    does), and it runs without the GIL.
+    does), and it runs without the GIL.  ``@threaded`` or ``@threaded(contract=True)``.
 
     A plain function, not ``parallel=True``: numba's parallel compilation was more than half
     of a cold start.  No reference counting (``_nrt=False``; the kernels allocate nothing):
@@ -35,8 +35,20 @@ def threaded(fn):
     NRT incref and decref call per sample, which made the warp several times slower
     (docs/performance.md, fifth round).  The "numpy" error model (no ZeroDivisionError
     checks) is what parallel=True compiled loop bodies with.
+
+    ``contract``: LLVM may fuse a multiply and the add or subtract of its product in the
+    kernel's own code into one fused multiply-add (numba's ``fastmath={"contract"}``, C's
+    ``-ffp-contract=fast``), which rounds once where the two operations round twice: the
+    result is as exact or more, and within an ulp of the unfused one.  Only that: no
+    reassociation, no NaN or infinity assumptions.  Helpers and intrinsics keep their own
+    code (``lanes`` blends stay bit for bit the scalar ``tri``).  The warp kernels use it:
+    the sample positions and the compositing are shorter chains (docs/performance.md,
+    nineteenth round).
     """
-    return _numba.njit(nogil=True, cache=True, _nrt=False, error_model="numpy")(fn)
+    if fn is None:
+        return lambda f: threaded(f, contract=contract)
+    opts = {"fastmath": {"contract"}} if contract else {}
+    return _numba.njit(nogil=True, cache=True, _nrt=False, error_model="numpy", **opts)(fn)
 
 
 def helper(fn):
@@ -47,9 +59,12 @@ def helper(fn):
     site instead, and every numba pass of the caller would run over the copies (the warp
     kernel had dozens: eight corners per sample, for each sampling path).  As for the warp
     kernel: no reference counting (``_nrt=False``; they allocate nothing) and no
-    ZeroDivisionError checks (``error_model="numpy"``).
+    ZeroDivisionError checks (``error_model="numpy"``).  Never contracted
+    (``fastmath=False``, stated: numba gives a helper that sets no fastmath the flags of
+    the kernel whose compilation first needs it, so an un-shear's rounding, and so the
+    permutation, would depend on which kernel compiled first).
     """
-    return _numba.njit(_nrt=False, error_model="numpy")(fn)
+    return _numba.njit(_nrt=False, error_model="numpy", fastmath=False)(fn)
 
 
 @helper

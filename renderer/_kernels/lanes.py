@@ -16,9 +16,12 @@ One hint lives here too, for the same reason (LLVM IR that numba does not expose
 :func:`prefetch_cell` asks for the cache lines of the cell a later sample reads.
 
 Every lane does exactly the scalar operations of :func:`tri` in the same order (no
-fused multiply-add, no reassociation: plain IEEE ``fmul`` / ``fadd`` in LLVM IR), so a
-channel comes out bit for bit as the scalar blend gives it.  With ``NUMBA_DISABLE_JIT=1``
-the same names are plain-Python functions that do the scalar arithmetic.
+reassociation: plain IEEE ``fmul`` / ``fadd`` in LLVM IR), so a channel comes out bit for
+bit as the scalar blend gives it, compiled alike.  Inside the warp kernels, which are
+compiled with multiply-add contraction (``renderer._kernels.threaded``), numba marks these
+operations contractible too, and LLVM may fuse a product into the add that takes it: one
+rounding instead of two, within an ulp.  With ``NUMBA_DISABLE_JIT=1`` the same names are
+plain-Python functions that do the scalar arithmetic.
 
 Corner order throughout: d[z y x] = 000, 001, 010, 011, 100, 101, 110, 111; weights as
 :func:`tri` takes them: ``gx = 1 - fx``, ``w00 = (1 - fy)(1 - fz)``, ``w01 = fy (1 - fz)``,

@@ -53,9 +53,10 @@ Data and modes (``MODE_*``); the accumulator channels of ``out[row, col, :]``:
 partial images in depth order.
 
 Two kernels come from the one source: ``warp_composite`` for the over modes and
-``warp_project`` for MIP, MinIP and average (:func:`kernel_for`), each compiled without
-the other's code.  The plain-numpy twin is :mod:`renderer._kernels.raycast_ref` (one
-z-slice at a time, no clipping, no skipping); the tests hold the two to 1e-6.
+``warp_project`` for MIP, MinIP and average (:func:`kernel_for`), each compiled without the
+other's code, both with multiply-add contraction (:func:`renderer._kernels.threaded`).  The
+plain-numpy twin is :mod:`renderer._kernels.raycast_ref` (one z-slice at a time, no clipping,
+no skipping, no fused multiply-adds); the tests hold the two to 1e-6.
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ LEAF_EMPTY = 1
 LEAF_HOMOGENEOUS = 2
 
 
-@threaded
+@threaded(contract=True)
 def warp_composite(
     data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z,
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gpack, gscale, stab,
@@ -224,8 +225,7 @@ def warp_composite(
     box_clip = use_tree and composite and not leaf_bounds(leaf_box, bsize, nbx, nby, nbz)[6]
     tile_clip = use_tree and composite and tile_lo.shape[0] > 0
     seed = PROJECTION and use_tree and (mode == MODE_MIP or mode == MODE_MINIP)
-    # Rows are dealt out round-robin, so that every part gets rows from the whole window
-    # (the middle rows cost the most).
+    # Rows are dealt out round-robin: every part gets rows from the whole window (the middle cost most).
     for r in range(part, rows, nparts):
         sy = row0 + r
         n_owned = 0
@@ -479,7 +479,7 @@ def _compiled_with(kernel, name, **constants):
     twin.__qualname__ = name
     twin.__doc__ = fn.__doc__
     twin.__kwdefaults__ = fn.__kwdefaults__
-    return threaded(twin)
+    return threaded(twin, contract=True)  # as warp_composite
 
 
 #: The projection modes' kernel: ``warp_composite`` without the over modes' code (their

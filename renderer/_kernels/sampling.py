@@ -5,7 +5,9 @@ One sample of ``data[z, y, x, C]`` at a data index (px, py, pz) (clamp-to-edge),
 per-value table (and shaded per corner through the frame's table of normal codes), or the
 scalar plus the gradient unpacked from its packed words (see :func:`sample`).  Every path
 blends the 8 corners in the same order of operations (:func:`_tri`), so they agree bit for
-bit where they compute the same thing.  The plain-numpy twin is ``sampling_ref``.
+bit where they compute the same thing and are compiled alike (in the warp kernels the
+SIMD lanes' multiply-adds may be fused, the scalar helpers' never: within an ulp).  The
+plain-numpy twin is ``sampling_ref``.
 """
 
 from __future__ import annotations
