@@ -336,9 +336,16 @@ def _flat_constants(tree, classes: _Classes, flat_shading) -> np.ndarray:
     """float32 [nbz, nby, nbx, 4]: each homogeneous leaf's value classified through the
     per-value table and shaded as the warp shades a corner of the flat code, whose row of
     the shading table is ``flat_shading`` (:func:`renderer._kernels.sampling_ref.shaded_rows`)."""
-    k = np.clip(tree.leaf_min.astype(np.int64) - classes.vbase, 0, len(classes.vtab) - 1)
-    rows = shaded_rows(np.asarray(classes.vtab, dtype=np.float64)[k], flat_shading.astype(np.float64))
-    return np.where((tree.flag == octree_stage.LEAF_HOMOGENEOUS)[..., None], rows.astype(np.float32), tree.hconst)
+    homogeneous = tree.flag == octree_stage.LEAF_HOMOGENEOUS
+    k = np.clip(tree.leaf_min[homogeneous].astype(np.int64) - classes.vbase, 0, len(classes.vtab) - 1)
+    out = tree.hconst.copy()
+    # row by row, so shading the table's V rows and picking the leaves' rows gives the same
+    # values as shading each leaf's row: whichever is fewer rows (a TF change pays it)
+    vtab = np.asarray(classes.vtab, dtype=np.float64)
+    flat = flat_shading.astype(np.float64)
+    rows = shaded_rows(vtab, flat)[k] if len(vtab) < k.size else shaded_rows(vtab[k], flat)
+    out[homogeneous] = rows.astype(np.float32)
+    return out
 
 
 def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats, frame_leaves):
@@ -363,10 +370,10 @@ def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats, frame_le
         sc.volume.cache.put(key, tree)
         sc.volume.cache.put(last, tree)
         status = "ran"
-    ms = clock.elapsed()
     how = " (the structure of the previous TF's tree: same flags)" if tree.reused else ""
     built = tree.build_ms
     tree = frame_leaves(tree)  # shaded frames: fewer homogeneous leaves
+    ms = clock.elapsed()
     frac = tree.empty_fraction
     homog = tree.homogeneous_fraction  # their samples are read as a constant
     constant = f", {100 * homog:.0f}% homogeneous" if homog else ""
