@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._kernels import raycast, raycast_ref, readonly, tiles, tiles_ref
+from ._kernels import raycast, raycast_ref, readonly, tiles, tiles_ref, variants
 from ._kernels.raycast import FILTER_TRILINEAR, FILTER_ZOH
 from . import normals as normals_stage
 from .octree import disabled
@@ -147,7 +147,8 @@ def warp_composite(
             t.leaf_box, TILE_SHIFT, tile_lo, tile_hi, t.pyr_min, t.pyr_max,
             int(r0), int(c0), acc, zf, counts,
         )
-        threads.run(backend, raycast.kernel_for(mode), raycast_ref.warp_composite, args)
+        kernel = variants.kernel_for(mode, data4.shape[3], bool(shading), gscale.shape[0] > 0)
+        threads.run(backend, kernel, raycast_ref.warp_composite, args)
     return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))
 
 

@@ -2,7 +2,8 @@
 with the same signature (less the trailing ``part, nparts`` of a ``threaded`` kernel: a twin
 always does the whole) and semantics; ``tests/renderer/test_kernels.py`` holds them equal.
 ``copyprop``, ``inlinecopy`` and ``flagvalues`` are not kernels: they make numba compile
-them faster (installed here)."""
+them faster (installed here).  ``variants`` compiles the warp kernel again per path and picks
+one (the raycast twin serves them all)."""
 
 import os as _os
 

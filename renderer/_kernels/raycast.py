@@ -62,11 +62,10 @@ no skipping, no fused multiply-adds); the tests hold the two to 1e-6.
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 
-from . import follow_sources, threaded
+from . import threaded
 from .lanes import lut_rgba4, prefetch_cell
 from .normals import PACK_EXPONENTS
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
@@ -82,10 +81,12 @@ MODE_AVERAGE = 4
 
 ZNONE = np.int32(2**31 - 1)
 
-#: Compile-time constant of the kernel body below: ``warp_composite`` is compiled with it
-#: False (the over modes), ``warp_project`` with it True (MIP, MinIP, average); see
-#: :func:`kernel_for`.
+#: Compile-time constants of the kernel body below (:mod:`renderer._kernels.variants`
+#: compiles it again with other values): ``PROJECTION`` True for MIP, MinIP and average,
+#: False for the over modes; ``P_TABLE`` >= 0 for a kernel of one over-mode path, whose
+#: mode, table mode, shading and channel count (``P_*``) become constants.
 PROJECTION = False
+P_TABLE, P_MODE, P_SHADING, P_CH = -1, -1, False, 0
 
 #: How many screen steps ahead of its sample a shaded trilinear ray prefetches the cell it
 #: will read there (the scalars and the normal codes or packed gradients).
@@ -189,7 +190,7 @@ def warp_composite(
         ``zfirst`` and ``counts`` is left as it is.
     """
     if PROJECTION != (mode == MODE_MIP or mode == MODE_MINIP or mode == MODE_AVERAGE):
-        raise ValueError("mode is not one this kernel renders: see raycast.kernel_for")
+        raise ValueError("mode is not one this kernel renders: see variants.kernel_for")
     if vtab.shape[1] != 4 or lut.shape[1] != 4:  # these and the checks below: reads unchecked
         raise ValueError("vtab and lut must have 4 columns (lanes reads their rows 4 apart)")
     rows, cols = out.shape[0], out.shape[1]
@@ -205,6 +206,10 @@ def warp_composite(
         table_mode = 1
     elif mode == MODE_OVER_POST and shading and gscale.shape[0] > 0:
         table_mode = 2
+    if P_TABLE >= 0:  # one path's kernel: its arguments must take that path, then it is constant
+        if mode != P_MODE or table_mode != P_TABLE or shading != P_SHADING or ch != P_CH:
+            raise ValueError("these arguments take another path: see variants.kernel_for")
+        mode, table_mode, shading, ch = P_MODE, P_TABLE, P_SHADING, P_CH
     shade_corners = table_mode == 1 and shading
     if table_mode == 2 and (gpack.shape[0] != nzd or gpack.shape[1] != nyd or gpack.shape[2] != nxd):
         raise ValueError("gpack must have data's shape [nz, ny, nx]")
@@ -466,35 +471,3 @@ def warp_composite(
         counts[r, 0] += n_owned
         counts[r, 1] += n_visit
         counts[r, 2] += n_leap
-
-
-def _compiled_with(kernel, name, **constants):
-    """``kernel``'s Python source compiled again as ``name``, with module globals replaced by
-    ``constants`` (numba freezes a global's value into the machine code, so LLVM drops every
-    branch the constants decide).  Its own name gives it its own on-disk cache index."""
-    fn = getattr(kernel, "py_func", kernel)
-    env = dict(fn.__globals__)
-    env.update(constants)
-    twin = types.FunctionType(fn.__code__, env, name, fn.__defaults__, fn.__closure__)
-    twin.__qualname__ = name
-    twin.__doc__ = fn.__doc__
-    twin.__kwdefaults__ = fn.__kwdefaults__
-    return threaded(twin, contract=True)  # as warp_composite
-
-
-#: The projection modes' kernel: ``warp_composite`` without the over modes' code (their
-#: classification tables, shading, early termination, screen tiles), so that the MIP
-#: frame's loop holds only its own work; the price is one more kernel to compile
-#: (docs/performance.md, fourteenth round, has both).
-warp_project = _compiled_with(warp_composite, "warp_project", PROJECTION=True)
-
-PROJECTION_MODES = (MODE_MIP, MODE_MINIP, MODE_AVERAGE)
-
-
-def kernel_for(mode):
-    """The compiled kernel that renders ``mode`` (``MODE_*``): ``warp_project`` for MIP,
-    MinIP and average, ``warp_composite`` for the over modes; the same arguments either way."""
-    return warp_project if mode in PROJECTION_MODES else warp_composite
-
-
-follow_sources(warp_composite, warp_project)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from renderer._kernels import pps, pps_ref, raycast
+from renderer._kernels import pps, pps_ref, raycast, variants
 from renderer.params import MODE_CODES, RenderParams
 from renderer.phantoms import shepp_logan, sphere
 from renderer.pipeline import render
@@ -95,13 +95,13 @@ def test_each_mode_runs_on_its_kernel_and_the_other_kernel_refuses_it(mode, monk
     ``warp_composite``: one source compiled with other constants, each without the other's
     code, so the wrong one must raise rather than leave the image blank."""
     projection = mode in MODE_CODES.values()
-    assert raycast.kernel_for(mode) is (raycast.warp_project if projection else raycast.warp_composite)
+    assert variants.kernel_for(mode, 4) is (variants.warp_project if projection else raycast.warp_composite)
     g = make_geometry((6, 7, 8), View(30, -20, 75))
     data = np.full((6, 7, 8, 4 if mode == raycast.MODE_OVER_PRE else 1), 0.1, np.float32)
     window = (0, 0, g.image_shape[0], g.image_shape[1])
     assert warp_composite(data, g, mode, 1, window=window, ert=1.0).owned == data[..., 0].size
-    other = raycast.warp_composite if projection else raycast.warp_project
-    monkeypatch.setattr(raycast, "kernel_for", lambda m: other)
+    other = raycast.warp_composite if projection else variants.warp_project
+    monkeypatch.setattr(variants, "kernel_for", lambda *a: other)
     with pytest.raises(ValueError, match="kernel_for"):
         warp_composite(data, g, mode, 1, window=window, ert=1.0)
 
