@@ -41,9 +41,10 @@ def threaded(fn=None, *, contract: bool = False):
     kernel's own code into one fused multiply-add (numba's ``fastmath={"contract"}``, C's
     ``-ffp-contract=fast``), which rounds once where the two operations round twice: the
     result is as exact or more, and within an ulp of the unfused one.  Only that: no
-    reassociation, no NaN or infinity assumptions.  Helpers and intrinsics keep their own
-    code (``lanes`` blends stay bit for bit the scalar ``tri``).  The warp kernels use it:
-    the sample positions and the compositing are shorter chains (docs/performance.md,
+    reassociation, no NaN or infinity assumptions.  It covers the kernel's own operations,
+    those of the functions inlined into it as numba IR and those the ``lanes`` intrinsics
+    emit into it; never a ``helper``'s, which states its own flags.  The warp kernels use
+    it: the sample positions and the compositing are shorter chains (docs/performance.md,
     nineteenth round).
     """
     if fn is None:

@@ -98,7 +98,8 @@ class _Vec:
         vi = self.context.cast(self.b, v, vty, types.intp)
         if not (aryty.layout == "C" and aryty.ndim == 2):
             return self.row(aryty, aryval, self.b.sub(vi, vbase))
-        return self._widen(aryty, self.b.load(self._value_ptr(aryty, aryval, vbase, vi, 4), align=aryty.dtype.bitwidth // 8))
+        ptr = self._value_ptr(aryty, aryval, vbase, vi, 4)
+        return self._widen(aryty, self.b.load(ptr, align=aryty.dtype.bitwidth // 8))
 
     def value_alpha(self, aryty, aryval, vbase, v, vty):
         """Channel 3 of row ``v - vbase`` (as ``value_row``), as float64."""
@@ -337,6 +338,7 @@ def _prefetch_cell(typingctx, arr, z, y, x):
 
 
 def _py_rows(tab, vbase, values):
+    """The float64 rows ``value - vbase`` of ``tab`` (channels 0-3), one per value."""
     return [np.asarray(tab[int(k) - vbase, :4], dtype=np.float64) for k in values]
 
 

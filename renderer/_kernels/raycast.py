@@ -52,11 +52,12 @@ Data and modes (``MODE_*``); the accumulator channels of ``out[row, col, :]``:
 ``zfirst[row, col]`` is the first owned screen z of the ray (ZNONE if none), used to merge
 partial images in depth order.
 
-Two kernels come from the one source: ``warp_composite`` for the over modes and
-``warp_project`` for MIP, MinIP and average (:func:`kernel_for`), each compiled without the
-other's code, both with multiply-add contraction (:func:`renderer._kernels.threaded`).  The
-plain-numpy twin is :mod:`renderer._kernels.raycast_ref` (one z-slice at a time, no clipping,
-no skipping, no fused multiply-adds); the tests hold the two to 1e-6.
+Several kernels come from the one source (:mod:`renderer._kernels.variants`, which also picks
+one): ``warp_composite`` for the over modes, ``warp_project`` for MIP, MinIP and average, and
+one for each of the hottest over-mode paths, each compiled without the others' code, all
+with multiply-add contraction (:func:`renderer._kernels.threaded`).  The plain-numpy twin
+is :mod:`renderer._kernels.raycast_ref` (one z-slice at a time, no clipping, no skipping, no
+fused multiply-adds); the tests hold the two to 1e-6.
 """
 
 from __future__ import annotations
