@@ -140,13 +140,15 @@ class _Vec:
         u = self.b.insert_element(ir.Constant(self.v4, ir.Undefined), x, ir.Constant(self.i32, 0))
         return self.b.shuffle_vector(u, ir.Constant(self.v4, ir.Undefined), ir.Constant(ir.VectorType(self.i32, 4), [0] * 4))
 
-    def blend(self, d, gx, fx, w00, w01, w10, w11):
-        """:func:`tri` lane by lane over the 8 corner vectors ``d``."""
+    def blend(self, d, gx, fx, w00, w01, w10, w11, lanes: bool = True):
+        """:func:`tri` lane by lane over the 8 corner vectors ``d``, or (``lanes`` False)
+        over 8 float64 scalars."""
         b = self.b
-        sgx, sfx = self.splat(gx), self.splat(fx)
+        lift = self.splat if lanes else (lambda x: x)
+        sgx, sfx = lift(gx), lift(fx)
 
         def pair(p, q, w):
-            return b.fmul(b.fadd(b.fmul(p, sgx), b.fmul(q, sfx)), self.splat(w))
+            return b.fmul(b.fadd(b.fmul(p, sgx), b.fmul(q, sfx)), lift(w))
 
         acc = b.fadd(pair(d[0], d[1], w00), pair(d[2], d[3], w01))
         acc = b.fadd(acc, pair(d[4], d[5], w10))
@@ -202,15 +204,7 @@ def _blend_alpha(typingctx, tab, vbase, k0, k1, k2, k3, k4, k5, k6, k7, gx, fx, 
         v = _Vec(context, builder)
         vb, values = _values(context, builder, signature, args, 1)
         d = [v.value_alpha(signature.args[0], args[0], vb, x, xty) for x, xty in values]
-        gx, fx, w00, w01, w10, w11 = args[10:16]
-        b = builder
-
-        def pair(p, q, w):
-            return b.fmul(b.fadd(b.fmul(p, gx), b.fmul(q, fx)), w)
-
-        acc = b.fadd(pair(d[0], d[1], w00), pair(d[2], d[3], w01))
-        acc = b.fadd(acc, pair(d[4], d[5], w10))
-        return b.fadd(acc, pair(d[6], d[7], w11))
+        return v.blend(d, *args[10:16], lanes=False)
 
     return sig, codegen
 

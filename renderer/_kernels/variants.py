@@ -75,7 +75,7 @@ def kernel_for(mode: int, ch: int = 1, shading: bool = False, packed: bool = Fal
     (a non-empty ``gscale``)."""
     if mode in PROJECTION_MODES:
         return warp_project
-    shading = bool(shading) and mode in (MODE_OVER_PRE, MODE_OVER_POST)
+    shading = bool(shading)
     return PATHS.get((mode, table_mode(mode, ch, shading, packed), shading, ch), warp_composite)
 
 
