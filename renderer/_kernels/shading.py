@@ -64,20 +64,34 @@ def power(x, p):
 
 
 @njit(inline="always")
+def power_of_square(c2, c, p):
+    """c ** p for c = sqrt(c2) >= 0, from c2: c2 ** (n // 2) by squaring (times c if n is odd)
+    when p is a whole number n, else pow().  The highlight's chain then starts at c2, before
+    the square root."""
+    n = int(p)
+    if n != p or n > 1024:
+        return c**p
+    r = power(c2, n >> 1)
+    if n & 1:
+        r *= c
+    return r
+
+
+@njit(inline="always")
 def shade_factor(gx, gy, gz, lx, ly, lz, ka, kd, ks, shininess):
     """Blinn-Phong headlight, two-sided, for the gradient (gx, gy, gz) and the unit light
     (lx, ly, lz): returns (ambient + diffuse factor, specular term).  A vanishing gradient
-    (|g|^2 < 1e-20) gets ka + kd and no highlight."""
+    (|g|^2 < 1e-20) gets ka + kd and no highlight.  |N.L| is sqrt((g.L)^2 / |g|^2), and the
+    highlight |N.L|^p is computed from its square (:func:`power_of_square`)."""
     g2 = gx * gx + gy * gy + gz * gz
     if g2 < 1e-20:
         return ka + kd, 0.0
-    inv = 1.0 / math.sqrt(g2)
-    ndl = -(gx * lx + gy * ly + gz * lz) * inv  # N = -grad / |grad|
-    if ndl < 0.0:
-        ndl = -ndl
+    d = gx * lx + gy * ly + gz * lz
+    c2 = (d * d) / g2
+    ndl = math.sqrt(c2)
     spec = 0.0
     if ks > 0.0:
-        spec = ks * power(ndl, shininess)
+        spec = ks * power_of_square(c2, ndl, shininess)
     return ka + kd * ndl, spec
 
 

@@ -168,6 +168,19 @@ def test_power_equals_pow(p):
     assert np.allclose(got, want, rtol=1e-12, atol=1e-300)
 
 
+@pytest.mark.nojit
+@pytest.mark.parametrize("p", [1.0, 2.0, 7.0, 20.0, 21.0, 255.0, 256.0, 1.5, 20.25])
+def test_power_of_square_equals_pow(p):
+    """The highlight from |N.L|^2 (``power_of_square``, as shade_factor computes it) against
+    numpy's pow of |N.L| itself: relative error <= 1e-12 (the square's rounding, raised to at
+    most the 128th power, is about 1.4e-14)."""
+    from renderer._kernels.shading import power_of_square
+
+    c = np.concatenate([np.linspace(0.0, 1.0, 257), [1e-3, 0.999999, 0.5**0.5]])
+    got = np.array([power_of_square(float(v) * float(v), float(v), p) for v in c])
+    assert np.allclose(got, c**p, rtol=1e-12, atol=1e-300)
+
+
 class _FakeCache:
     def __init__(self, path):
         self._cache_path = str(path)
