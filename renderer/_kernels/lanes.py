@@ -8,7 +8,8 @@ scalar flops; numba compiles with LLVM's SLP vectorizer off, so it stays scalar.
 corner is one 256-bit load (a <4 x double>; float32 or integer rows are widened), and the
 blend is 19 vector operations on the four channels together.  Post-classified shading blends
 the scalar and its packed gradient (``renderer._kernels.normals``) in one set of lanes too,
-the word unpacked by vector shifts and masks.  (The LUT's interpolation, and the gradient
+the word unpacked by vector shifts and masks, its mantissas made doubles by or-ing them into
+2**52's bits (no integer-to-float conversion).  (The LUT's interpolation, and the gradient
 while it was looked up per direction code, took as long as the scalar code:
 docs/performance.md, tenth round.)
 
@@ -262,9 +263,13 @@ def _blend_packed(typingctx, data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx
         v = _Vec(context, builder)
         i32, i64 = v.i32, ir.IntType(64)
         v4i = ir.VectorType(i32, 4)
-        shifts = ir.Constant(v4i, [0, *PACK_SHIFTS])  # lane 0 is the scalar's
-        masks = ir.Constant(v4i, [0] + [PACK_MASK] * 3)
-        offsets = ir.Constant(v4i, [0] + [PACK_MANT] * 3)
+        v4l = ir.VectorType(i64, 4)
+        shifts = ir.Constant(v4l, [0, *PACK_SHIFTS])  # lane 0 is the scalar's
+        masks = ir.Constant(v4l, [0] + [PACK_MASK] * 3)
+        # a mantissa field M < 2**52 or'ed into 2**52's bits is the double 2**52 + M exactly:
+        # less 2**52 + 255 it is m, with no integer-to-float conversion
+        magic = ir.Constant(v4l, [0x4330000000000000] * 4)
+        bias = ir.Constant(v.v4, [2.0**52] + [2.0**52 + PACK_MANT] * 3)
         z, y, x = ((_intp(context, builder, signature, args, i), _intp(context, builder, signature, args, i + 1))
                    for i in (3, 5, 7))
         zero = context.get_constant(types.intp, 0)
@@ -278,11 +283,12 @@ def _blend_packed(typingctx, data, gpack, gscale, z0, z1, y0, y1, x0, x1, gx, fx
                     w = v.item(signature.args[1], args[1], z[i], y[j], x[k])
                     e = builder.zext(builder.lshr(w, ir.Constant(i32, PACK_EXP_SHIFT)), i64)
                     scale = v.item(signature.args[2], args[2], e)
-                    wv = builder.shuffle_vector(builder.insert_element(ir.Constant(v4i, ir.Undefined), w,
+                    wl = builder.zext(w, i64)
+                    wv = builder.shuffle_vector(builder.insert_element(ir.Constant(v4l, ir.Undefined), wl,
                                                                        ir.Constant(i32, 0)),
-                                                ir.Constant(v4i, ir.Undefined), ir.Constant(v4i, [0] * 4))
-                    m = builder.sub(builder.and_(builder.lshr(wv, shifts), masks), offsets)
-                    g = builder.fmul(builder.sitofp(m, v.v4), v.splat(scale))
+                                                ir.Constant(v4l, ir.Undefined), ir.Constant(v4i, [0] * 4))
+                    m = builder.or_(builder.and_(builder.lshr(wv, shifts), masks), magic)
+                    g = builder.fmul(builder.fsub(builder.bitcast(m, v.v4), bias), v.splat(scale))
                     corners.append(builder.insert_element(g, val, ir.Constant(i32, 0)))
         return v.tuple4(signature, v.blend(corners, *args[9:15]))
 
