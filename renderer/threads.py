@@ -3,10 +3,11 @@
 The kernels are compiled as plain (``nogil``) numba functions instead of ``parallel=True``
 ones (``renderer._kernels.threaded``): numba's parallel compilation (the parfor passes and the
 lowering of the loop body as a separate gufunc) took more than half of the warp kernel's cold
-compile.  Their parallelism is here instead: part ``p`` of ``n`` does every n-th row (the
-warp: the middle rows cost the most) or the p-th contiguous share of the slices or table
-entries (the others: the same work per slice), parts 1..n-1 on a pool of threads and part 0
-on the calling thread.
+compile.  Their parallelism is here instead: the n parts of the warp claim its rows one at a time
+from a counter they share (``renderer._kernels.rows``: the rows cost unevenly, and a core of
+this shared machine may be taken away mid-frame), part ``p`` of the others does the p-th
+contiguous share of the slices or table entries (the same work per slice); parts 1..n-1 run
+on a pool of threads and part 0 on the calling thread.
 
 The pool belongs to the process that made it: a process forked after a render (a render
 worker, a test's process pool) starts its own on first use.

@@ -145,7 +145,7 @@ def warp_composite(
             codes, gpack, gscale, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
             use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.leaf_dist,
             t.leaf_box, TILE_SHIFT, tile_lo, tile_hi, t.pyr_min, t.pyr_max,
-            int(r0), int(c0), acc, zf, counts,
+            int(r0), int(c0), acc, zf, counts, np.zeros(1, np.int64),  # the parts claim rows from it
         )
         kernel = variants.kernel_for(mode, data4.shape[3], bool(shading), gscale.shape[0] > 0)
         threads.run(backend, kernel, raycast_ref.warp_composite, args)

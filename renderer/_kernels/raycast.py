@@ -69,6 +69,7 @@ import numpy as np
 from . import threaded
 from .lanes import lut_rgba4, prefetch_cell
 from .normals import PACK_EXPONENTS
+from .rows import claim
 from .sampling import FILTER_TRILINEAR, FILTER_ZOH, sample  # noqa: F401  (FILTER_* re-exported)
 from .shading import lut_lookup, shade_factor  # noqa: F401  (lut_lookup re-exported)
 from .walk import (RUN_EPS, box_range, clip, cube_exit, exit_t, inverse, leaf_bounds, leaf_of, leapable, march, owns,
@@ -105,11 +106,13 @@ def warp_composite(
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gpack, gscale, stab,
     shading, light, ka, kd, ks, shininess, ert,
     use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box,
-    tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts, part, nparts,
+    tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts, rowq, part, nparts,
 ):
-    """Render rows ``part, part + nparts, ...`` of a window of the screen: ``out[r, c]`` is
-    screen (x = col0 + c, y = row0 + r); see the module docstring.  The kernel runs without
-    the GIL, so ``nparts`` threads can each render one part (``renderer.threads``).
+    """Render this part's rows of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
+    y = row0 + r); see the module docstring.  The kernel runs without the GIL, so ``nparts``
+    threads can each render one part (``renderer.threads``); with ``rowq`` the parts claim
+    their rows one by one from a counter they share (:mod:`renderer._kernels.rows`), else
+    part ``part`` renders rows ``part, part + nparts, ...``.
 
     Parameters
     ----------
@@ -186,9 +189,13 @@ def warp_composite(
     out : float32 [rows, cols, 4]; zfirst : int32 [rows, cols]; counts : int64 [rows, 3]
         Accumulators, first owned z, and per row (samples taken, screen voxels visited,
         screen voxels leapt over).
+    rowq : int64 [1] (writable, 0 before the first part starts) or [0]
+        The next row to claim, shared by all ``nparts`` calls of one frame; empty: rows are
+        dealt round-robin.
     part, nparts : int
-        Which rows this call renders: ``r % nparts == part``.  Every other row of ``out``,
-        ``zfirst`` and ``counts`` is left as it is.
+        Which share of the rows this call renders: claimed from ``rowq``, or (``rowq``
+        empty, or one part) ``r % nparts == part``.  Every other row of ``out``, ``zfirst``
+        and ``counts`` is left as it is.
     """
     if PROJECTION != (mode == MODE_MIP or mode == MODE_MINIP or mode == MODE_AVERAGE):
         raise ValueError("mode is not one this kernel renders: see variants.kernel_for")
@@ -231,8 +238,11 @@ def warp_composite(
     box_clip = use_tree and composite and not leaf_bounds(leaf_box, bsize, nbx, nby, nbz)[6]
     tile_clip = use_tree and composite and tile_lo.shape[0] > 0
     seed = PROJECTION and use_tree and (mode == MODE_MIP or mode == MODE_MINIP)
-    # Rows are dealt out round-robin: every part gets rows from the whole window (the middle cost most).
-    for r in range(part, rows, nparts):
+    # Rows are claimed one at a time, or dealt out round-robin: either way every part gets rows
+    # from the whole window (the middle cost most).
+    claiming = rowq.shape[0] > 0 and nparts > 1
+    r = claim(rowq) if claiming else part
+    while r < rows:
         sy = row0 + r
         n_owned = 0
         n_visit = 0
@@ -472,3 +482,4 @@ def warp_composite(
         counts[r, 0] += n_owned
         counts[r, 1] += n_visit
         counts[r, 2] += n_leap
+        r = claim(rowq) if claiming else r + nparts

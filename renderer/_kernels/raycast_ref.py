@@ -19,8 +19,9 @@ from .sampling_ref import corner_reader, sample_points
 def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, hi, margin, ns_z, filt, mode,
                    lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gpack, gscale, stab, shading, light, ka, kd, ks, shininess, ert,
                    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box,
-                   tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts):
-    """The octree and tile arguments and ``grey`` are accepted and ignored: this twin never skips and
+                   tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts,
+                   rowq=None):
+    """The octree and tile arguments, ``grey`` and ``rowq`` are accepted and ignored: this twin never skips and
     always blends every channel, so it is also the reference the accelerated kernel is held to.
     It renders the whole window in one call (``renderer.threads.run``), so it has no
     ``part, nparts``."""
