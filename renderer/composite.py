@@ -90,7 +90,8 @@ def finish(sub: Subframe, shape: tuple[int, int], mode: int, vmin: float, vmax: 
              and tuple(sub.shape) == tuple(shape))
     if mode in (MODE_OVER_PRE, MODE_OVER_POST):
         if whole:
-            return np.clip(sub.acc, 0.0, 1.0, out=sub.acc)
+            # the kernel clipped it as it stored it (Subframe.clipped), or clip it here
+            return sub.acc if sub.clipped else np.clip(sub.acc, 0.0, 1.0, out=sub.acc)
         img = np.zeros(shape + (4,), dtype=np.float32)
         # clipped as stored: 0 and 1 are exact in float32, so this is the float64 clip's result
         np.clip(sub.acc, 0.0, 1.0, out=img[sl])

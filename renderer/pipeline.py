@@ -384,13 +384,14 @@ def _octree(sc: _Scope, src: np.ndarray, classes: _Classes, key, stats, frame_le
     return tree, Stage("octree", status, ms, f"used: {detail}")
 
 
-def render_plan(plan: FramePlan, lo=None, hi=None, backend: str = "numba", window=None):
-    """The warp + composite of one prepared plan over the owned virtual box [lo, hi)."""
+def render_plan(plan: FramePlan, lo=None, hi=None, backend: str = "numba", window=None, clip: bool = False):
+    """The warp + composite of one prepared plan over the owned virtual box [lo, hi);
+    ``clip``: the subframe is the finished frame (``warp_composite``'s ``clip``)."""
     return warp_composite(
         plan.data4, plan.geom, plan.mode, plan.filt, lo=lo, hi=hi, lut=plan.lut, lut_lo=plan.lut_lo,
         lut_scale=plan.lut_scale, shading=plan.shading_in_warp, light=plan.light,
         lighting=plan.lighting, ert=plan.ert, window=window, data_off=plan.data_off, tree=plan.tree,
-        backend=backend, vtab=plan.vtab, vbase=plan.vbase, quant=plan.quant, stab=plan.stab,
+        backend=backend, vtab=plan.vtab, vbase=plan.vbase, quant=plan.quant, stab=plan.stab, clip=clip,
     )
 
 
@@ -417,7 +418,7 @@ def render(volume: Volume, params: RenderParams | None = None, backend: str = "n
     # lighting, the caches' lookups) is the renderer's work too: a stage of its own, so that
     # the record adds up to the frame's time
     setup_ms = max(0.0, clock.lap() - sum(s.ms for s in plan.stages))
-    sub = render_plan(plan, backend=backend)
+    sub = render_plan(plan, backend=backend, clip=True)  # one subframe: the finished image
     stages = [Stage("setup", "ran", setup_ms, "view geometry, transfer function, lighting, cache lookups"),
               *plan.stages]
     stages.append(warp_stage(plan, sub, clock.lap(), params.filter))

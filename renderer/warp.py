@@ -45,6 +45,7 @@ class Subframe:
     owned: int  # samples taken (owned screen voxels that were resampled)
     visited: int  # screen voxels whose ownership was tested
     leapt: int = 0  # screen voxels skipped by the octree
+    clipped: bool = False  # over modes: acc already clipped to [0, 1] (finished, nothing to merge)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -88,6 +89,7 @@ def warp_composite(
     quant=None,
     stab=None,
     acc_dtype=np.float32,
+    clip: bool = False,
 ) -> Subframe:
     """Warp + composite the owned virtual box [lo, hi) (default: the whole volume).
 
@@ -101,14 +103,30 @@ def warp_composite(
     code (pre-classification), or the :class:`renderer.normals.Packed` gradients
     (post-classification interpolates them).  The kernel's parameters are documented in
     :func:`renderer._kernels.raycast.warp_composite`.  ``acc_dtype``: float32 for images;
-    float64 where single samples are measured (renderer.accuracy).
+    float64 where single samples are measured (renderer.accuracy).  ``clip``: the subframe is
+    the finished frame (nothing is merged into it): over modes, the kernel stores the
+    accumulators clipped to [0, 1] (``clip_out``; ``Subframe.clipped``), and (float32, no
+    ``window``) it is the whole image, the volume's rows rendered at full width into it.
     """
 
     lo = np.zeros(3, np.int64) if lo is None else np.asarray(lo, dtype=np.int64)
     hi = geom.nv.astype(np.int64) if hi is None else np.asarray(hi, dtype=np.int64)
     r0, c0, rows, cols = screen_window(geom, lo, hi) if window is None else window
-    acc = np.empty((rows, cols, 4), dtype=acc_dtype)  # every ray of the window is written
-    zf = np.empty((rows, cols), dtype=np.int32)
+    image = zimage = None
+    if clip and window is None and acc_dtype == np.float32:
+        # The finished frame: the window's rows at the image's full width, rendered into the
+        # image itself (a C-contiguous block of its rows), the other rows empty.  Finishing
+        # then neither allocates the image nor copies the window into it.
+        height, width = geom.image_shape
+        image, zimage = np.empty((height, width, 4), np.float32), np.empty((height, width), np.int32)
+        for a, empty in ((image, 0.0), (zimage, raycast.ZNONE)):
+            a[:r0] = empty
+            a[r0 + rows:] = empty
+        c0, cols = 0, width
+        acc, zf = image[r0:r0 + rows], zimage[r0:r0 + rows]  # every ray of these rows is written
+    else:
+        acc = np.empty((rows, cols, 4), dtype=acc_dtype)  # every ray of the window is written
+        zf = np.empty((rows, cols), dtype=np.int32)
     counts = np.zeros((rows, 3), dtype=np.int64)
     use_tree = tree is not None
     if use_tree and mode in (raycast.MODE_MIP, raycast.MODE_MINIP) and not tree.ranges:
@@ -145,11 +163,15 @@ def warp_composite(
             codes, gpack, gscale, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
             use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.leaf_dist,
             t.leaf_box, TILE_SHIFT, tile_lo, tile_hi, t.pyr_min, t.pyr_max,
-            int(r0), int(c0), acc, zf, counts, np.zeros(1, np.int64),  # the parts claim rows from it
+            int(r0), int(c0), acc, zf, counts, bool(clip), np.zeros(1, np.int64),  # the parts claim rows from it
         )
         kernel = variants.kernel_for(mode, data4.shape[3], bool(shading), gscale.shape[0] > 0)
         threads.run(backend, kernel, raycast_ref.warp_composite, args)
-    return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()))
+    clipped = bool(clip) and mode in (raycast.MODE_OVER_PRE, raycast.MODE_OVER_POST)
+    if image is not None:
+        acc, zf, r0, c0 = image, zimage, 0, 0
+    return Subframe(acc, zf, r0, c0, int(counts[:, 0].sum()), int(counts[:, 1].sum()), int(counts[:, 2].sum()),
+                    clipped=clipped)
 
 
 def tile_ranges(geom: Geometry, lo, hi, data_off, tree, window, backend: str = "numba"):

@@ -106,7 +106,7 @@ def warp_composite(
     filt, mode, lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gpack, gscale, stab,
     shading, light, ka, kd, ks, shininess, ert,
     use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box,
-    tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts, rowq, part, nparts,
+    tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts, clip_out, rowq, part, nparts,
 ):
     """Render this part's rows of a window of the screen: ``out[r, c]`` is screen (x = col0 + c,
     y = row0 + r); see the module docstring.  The kernel runs without the GIL, so ``nparts``
@@ -189,6 +189,10 @@ def warp_composite(
     out : float32 [rows, cols, 4]; zfirst : int32 [rows, cols]; counts : int64 [rows, 3]
         Accumulators, first owned z, and per row (samples taken, screen voxels visited,
         screen voxels leapt over).
+    clip_out : bool
+        Over modes: store each ray's accumulators clipped to [0, 1], as the finished image
+        has them (the frame is this one window: nothing is merged into it afterwards, and
+        no second pass over the image is needed).  Ignored by the projections.
     rowq : int64 [1] (writable, 0 before the first part starts) or [0]
         The next row to claim, shared by all ``nparts`` calls of one frame; empty: rows are
         dealt round-robin.
@@ -474,6 +478,13 @@ def warp_composite(
                     sz = z_start
             if z_arg >= 0:
                 z_seed = z_arg
+            if clip_out and composite:
+                # 0 <= acc <= 1 but for rounding; clipped as np.clip would clip the stored
+                # float32 (0 and 1 are exact there, and the rounding is monotonic)
+                acc0 = min(max(acc0, 0.0), 1.0)
+                acc1 = min(max(acc1, 0.0), 1.0)
+                acc2 = min(max(acc2, 0.0), 1.0)
+                acc3 = min(max(acc3, 0.0), 1.0)
             out[r, c, 0] = acc0
             out[r, c, 1] = acc1
             out[r, c, 2] = acc2

@@ -20,8 +20,8 @@ def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, h
                    lut, lut_lo, lut_scale, vtab, vbase, grey, normals, gpack, gscale, stab, shading, light, ka, kd, ks, shininess, ert,
                    use_tree, leaf_shift, leaf_flag, hconst, pyr_off, pyr_dims, leaf_node, leaf_dist, leaf_box,
                    tile_shift, tile_lo, tile_hi, pyr_min, pyr_max, row0, col0, out, zfirst, counts,
-                   rowq=None):
-    """The octree and tile arguments, ``grey`` and ``rowq`` are accepted and ignored: this twin never skips and
+                   clip_out=False, rowq=None):
+    """``clip_out`` as in the kernel.  The octree and tile arguments, ``grey`` and ``rowq`` are accepted and ignored: this twin never skips and
     always blends every channel, so it is also the reference the accelerated kernel is held to.
     It renders the whole window in one call (``renderer.threads.run``), so it has no
     ``part, nparts``."""
@@ -76,6 +76,8 @@ def warp_composite(data, data_off, table, o, o_s, inv_affine, virt_affine, lo, h
         acc[own] = a
         if mode in (MODE_OVER_PRE, MODE_OVER_POST):
             done |= own & (acc[..., 3] >= ert)
+    if clip_out and mode in (MODE_OVER_PRE, MODE_OVER_POST):
+        acc = np.clip(acc, 0.0, 1.0)
     out[...] = acc
     zfirst[...] = zf
     counts[:, 0] += owned_per_row

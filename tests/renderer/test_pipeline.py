@@ -207,3 +207,25 @@ def test_finish_in_place_is_the_finish_into_a_new_image():
         assert (got is sub.acc) == ((r0, c0, rows, cols) == (0, 0, 7, 9))
         ref = composite.finish(make(), (7, 9), mode, 0.0, 1.0, backend="numpy")
         assert np.array_equal(got.view(np.uint32), ref.view(np.uint32))
+
+
+@pytest.mark.parametrize("kw", [dict(tf="grey"), dict(tf="grey", shading=True, classification="post"),
+                                dict(tf="grey", octree="off"), dict(mode="mip"), dict(mode="average")],
+                         ids=["composite", "post-shaded", "no-octree", "mip", "average"])
+def test_the_frame_rendered_into_its_image_is_the_window_rendered_then_finished(kw):
+    """render() has the kernel clip as it stores and fill the image's rows itself (the
+    window's rows at full width); finishing the window's subframe instead (clip, then copy
+    into a zero image) gives the same bytes."""
+    from renderer import composite
+    from renderer.phantoms import shepp_logan
+    from renderer.pipeline import prepare, render_plan
+
+    vol = Volume(np.rint(shepp_logan(40) * 255).astype(np.uint8))
+    params = RenderParams(30, 20, 10, fit="sphere", **kw)  # the image fits the bounding sphere
+    got = render(vol, params).image
+    plan = prepare(vol, params)
+    sub = render_plan(plan)
+    assert sub.shape != got.shape[:2]  # the window is smaller than the image here
+    st = vol.stats
+    want = composite.finish(sub, plan.geom.image_shape, plan.mode, st["vmin"], st["vmax"])
+    assert np.array_equal(got, want)

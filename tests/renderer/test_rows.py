@@ -65,10 +65,11 @@ def _warp_args(monkeypatch):
 
 
 def _fresh(args, rowq):
+    """The arguments with new outputs (..., out, zfirst, counts, clip_out, rowq)."""
     a = list(args)
-    a[-4] = np.full_like(a[-4], -1.0)  # out: -1 where no part wrote
-    a[-3] = np.empty_like(a[-3])
-    a[-2] = np.zeros_like(a[-2])
+    a[-5] = np.full_like(a[-5], -1.0)  # out: -1 where no part wrote
+    a[-4] = np.empty_like(a[-4])
+    a[-3] = np.zeros_like(a[-3])
     a[-1] = rowq
     return a
 
@@ -79,9 +80,9 @@ def test_a_part_claiming_alone_renders_every_row_and_dealt_rows_only_its_own(mon
     kernel(*whole, 0, 1)
     claimed = _fresh(args, np.zeros(1, np.int64))
     kernel(*claimed, 0, 2)  # the other part never asks: this one claims every row
-    for g, w in zip(claimed[-4:-1], whole[-4:-1]):
+    for g, w in zip(claimed[-5:-2], whole[-5:-2]):
         assert np.array_equal(g, w)
     dealt = _fresh(args, np.zeros(0, np.int64))
     kernel(*dealt, 0, 2)  # round-robin: the even rows, the odd ones untouched
-    assert np.array_equal(dealt[-4][0::2], whole[-4][0::2])
-    assert (dealt[-4][1::2] == -1.0).all()
+    assert np.array_equal(dealt[-5][0::2], whole[-5][0::2])
+    assert (dealt[-5][1::2] == -1.0).all()
