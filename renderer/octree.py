@@ -267,12 +267,19 @@ def _tree(flag, hconst, mins, maxs, amax, leaf, threshold, backend, like=None) -
     volumes' leaves (edge 8) and not on the small ones' (docs/performance.md, seventh round).
     With ``like`` (a composite tree) of the same leaf edge (so the same distances), backend
     and flags (``np.array_equal``: also the same grid): ``like`` relabelled."""
-    lo, hi = mins[..., 0].copy(), maxs[..., 0].copy()
+    lo, hi = _scalar_range(mins), _scalar_range(maxs)
     if (like is not None and not like.ranges and like.leaf_size == leaf and like.backend == backend
             and np.array_equal(like.flag, flag)):
         return like.relabelled(hconst, lo, hi, amax, float(threshold))
     return Octree(flag, hconst, lo, hi, amax, leaf, float(threshold), ranges=False, distances=leaf == LEAF,
                   backend=backend)
+
+
+def _scalar_range(stats: np.ndarray) -> np.ndarray:
+    """Channel 0 of leaf statistics [nbz, nby, nbx, C] as a C-contiguous float64 array: for
+    scalar data (C = 1) a read-only view of the statistics, which are cached per region and
+    shared by every TF's tree (no copy per TF change), else a copy."""
+    return readonly(np.ascontiguousarray(stats[..., 0]))
 
 
 def _check_leaves(mins: np.ndarray, shape_zyx, leaf: int) -> None:
@@ -291,8 +298,8 @@ def minmax(stats, shape_zyx, backend: str = "numba") -> Octree:
     leaf = leaf_size(shape_zyx, composite=False)
     _check_leaves(mins, shape_zyx, leaf)
     nb = mins.shape[:3]
-    return Octree(np.zeros(nb, np.uint8), np.zeros(nb + (4,), np.float32), mins[..., 0].copy(),
-                  maxs[..., 0].copy(), np.zeros(nb), leaf, 0.0, backend=backend)
+    return Octree(np.zeros(nb, np.uint8), np.zeros(nb + (4,), np.float32), _scalar_range(mins),
+                  _scalar_range(maxs), np.zeros(nb), leaf, 0.0, backend=backend)
 
 
 def without_shortcut(tree: Octree) -> Octree:
