@@ -101,6 +101,34 @@ def displacement_bound(shears) -> float:
     return total
 
 
+def owner_bound(view: "View") -> float:
+    """A-priori bound (voxels, in each virtual coordinate) on how far the owner
+    ``q = Perm^-1(s)`` of a screen voxel lies from its exact virtual point ``virt(s)``: the
+    warp kernel clips each ray to the owned box grown by it, and tests ownership only within
+    it of the box's faces.  Tighter than :func:`displacement_bound` (an L2 bound in screen
+    space summed over the rotations), measured in tests/renderer/test_view.py.
+
+    Rotation i (applied in :data:`AXIS_PLANES` order, R_i its matrix) rounds three shears of
+    its (u, v) plane, ``u += round(a v)``, ``v += round(b u)``, ``u += round(a v)``, each
+    by at most 1/2 (d1, d2, d3): its point is off the exact rotation of its input by
+    e_i = ((1 + ab) d1 + a d2 + d3, b d1 + d2) on (u, v), |e_i| <= ((|1 + ab| + |a| + 1) / 2,
+    (|b| + 1) / 2).  Later rotations carry e_i on exactly (their shears compose to their
+    rotation), so Perm(q) = R (q - o) + o_s + sum_i R_3..R_(i+1) e_i, and
+    q - virt(s) = -sum_i M_i e_i with M_i = (R_i .. R_1)^-1 = R_1^T .. R_i^T.  The bound is
+    the largest over the virtual axes k of sum_i |M_i[k, u]| |e_i|_u + |M_i[k, v]| |e_i|_v.
+    Exact factors (0, +-1) round nothing."""
+    m = np.eye(3)
+    total = np.zeros(3)
+    for s, r in zip(view.shears(), axis_matrices(view.rx, view.ry, view.rz)):
+        m = m @ r.T
+        if s.a in (0.0, 1.0, -1.0) and s.b in (0.0, 1.0, -1.0):
+            continue
+        eu = 0.5 * (abs(1.0 + s.a * s.b) + abs(s.a) + 1.0)
+        ev = 0.5 * (abs(s.b) + 1.0)
+        total += np.abs(m[:, s.u]) * eu + np.abs(m[:, s.v]) * ev
+    return float(total.max())
+
+
 def norm2x2(p: float, q: float, r: float, s: float) -> float:
     """Spectral norm (largest singular value) of [[p, q], [r, s]], in closed form: the
     square root of the larger eigenvalue of M^T M, from its trace (the squared Frobenius
@@ -146,6 +174,13 @@ def rotation_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
 
     Multiples of 90 degrees give exact 0/+-1 entries.
     """
+    mx, my, mz = axis_matrices(rx, ry, rz)
+    return mz @ my @ mx
+
+
+def axis_matrices(rx: float, ry: float, rz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three axis rotations (Rx, Ry, Rz) of :func:`rotation_matrix`, in the order
+    they are applied (:data:`AXIS_PLANES`)."""
     mats = []
     for name, u, v in AXIS_PLANES:
         deg = {"x": rx, "y": ry, "z": rz}[name]
@@ -154,8 +189,7 @@ def rotation_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
         m = np.eye(3)
         m[u, u], m[u, v], m[v, u], m[v, v] = c, -s, s, c
         mats.append(m)
-    mx, my, mz = mats
-    return mz @ my @ mx
+    return mats[0], mats[1], mats[2]
 
 
 def _exact_cos_sin(t: float) -> tuple[float, float]:
@@ -217,6 +251,8 @@ class Geometry:
         up; rays are clipped to the owned box grown by it.  The screen box grows by it
         under fit="extent"; fit="sphere" uses the worst case PERM_MARGIN, so its size does
         not change with the angle.
+      own_margin: :func:`owner_bound` of the view plus 1/4 (voxels, float): rays own voxels
+        only inside the owned box grown by it, and every voxel at least this far inside it.
     """
 
     data_shape_zyx: tuple[int, int, int]
@@ -234,6 +270,7 @@ class Geometry:
     inv_affine: np.ndarray
     virt_affine: np.ndarray
     margin: int = PERM_MARGIN
+    own_margin: float = float(PERM_MARGIN)
 
     @property
     def image_shape(self) -> tuple[int, int]:
@@ -337,6 +374,7 @@ def make_geometry(
         inv_affine=inv_affine,
         virt_affine=virt_affine,
         margin=margin,
+        own_margin=min(float(margin), owner_bound(view) + 0.25),
     )
 
 

@@ -158,7 +158,7 @@ def warp_composite(
     if rows and cols:
         args = (
             readonly(data4), np.asarray(data_off, dtype=np.float64), geom.shear_table, geom.o.astype(np.float64),
-            geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.margin),
+            geom.o_s.astype(np.float64), geom.inv_affine, geom.virt_affine, lo, hi, float(geom.own_margin),
             int(geom.ns[2]), int(filt), int(mode), lut, float(lut_lo), float(lut_scale), vtab, int(vbase), grey,
             codes, gpack, gscale, stab, bool(shading), light, float(ka), float(kd), float(ks), float(sh), float(ert),
             use_tree, int(t.leaf_shift), t.flag, t.hconst, t.pyr_off, t.pyr_dims, t.leaf_node, t.leaf_dist,
@@ -183,7 +183,7 @@ def tile_ranges(geom: Geometry, lo, hi, data_off, tree, window, backend: str = "
     kern = tiles if backend == "numba" else tiles_ref
     fwd, pmin, pmax = kern.frame(geom.inv_affine, geom.virt_affine, geom.o_s.astype(np.float64),
                                  np.asarray(data_off, dtype=np.float64), np.asarray(lo, np.float64),
-                                 np.asarray(hi, np.float64), float(geom.margin))
+                                 np.asarray(hi, np.float64), float(geom.own_margin))
     n = (-(-int(rows) >> TILE_SHIFT), -(-int(cols) >> TILE_SHIFT))
     tile_lo = np.full(n, tiles.NONE_LO, np.int32)
     tile_hi = np.full(n, tiles.NONE_HI, np.int32)

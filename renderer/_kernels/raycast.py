@@ -7,11 +7,12 @@ object voxel owns each screen voxel, and only if that voxel lies in the owned bo
 composites front to back.  That is the paper's push ("object voxel p sends to Perm(p)")
 read backwards: both assign exactly one screen voxel to each object voxel.
 
-Where the ownership test is not needed.  The permutation moves no voxel farther than the
-view's displacement bound from the exact rotation (``renderer.view``), and ``margin`` is
-that bound rounded up with at least 1/4 voxel to spare.  So a screen voxel whose exact
-virtual point lies at least ``margin`` inside the owned box in every coordinate is owned
-for certain; only the first and last few voxels of each ray run the two un-shears.
+Where the ownership test is not needed.  A screen voxel's owner lies no farther from the
+voxel's exact virtual point, in any coordinate, than the view's bound
+(``renderer.view.owner_bound``), and ``margin`` is that bound with 1/4 voxel to spare.  So
+a screen voxel whose exact virtual point lies at least ``margin`` inside the owned box in
+every coordinate is owned for certain; only the first and last few voxels of each ray run
+the two un-shears.
 
 Empty space, per ray.  With ``use_tree`` the ray is cut into runs of one octree leaf (edge
 ``1 << leaf_shift`` data voxels; a leaf's statistics cover every voxel that a sample inside
@@ -128,7 +129,8 @@ def warp_composite(
     lo, hi : int64 [3]
         The owned virtual box [lo, hi) (x, y, z).
     margin : float
-        This view's displacement bound rounded up (voxels).
+        This view's bound on how far a screen voxel's owner lies from its exact virtual
+        point, per coordinate (voxels; ``renderer.view.owner_bound`` plus 1/4).
     ns_z : int
         Screen depth: rays run over sz in [0, ns_z).
     filt, mode : int

@@ -30,14 +30,14 @@ def _tree(rng, nb, leaf, p_busy):
 
 def _brute_force_misses(geom, lo, hi, start, shape_zyx, tree, tile_lo, tile_hi, window) -> int:
     """Screen voxels of the window whose exact virtual point lies in the owned box grown by
-    the margin (where the warp's rays can sample) and whose data point, clamped into the data
+    the owner margin (where the warp's rays can own voxels: tests/renderer/test_view.py) and whose data point, clamped into the data
     as the sampler does, falls in a busy leaf, but outside its tile's z range."""
     r0, c0, rows, cols = window
     sy, sx, sz = np.meshgrid(np.arange(r0, r0 + rows), np.arange(c0, c0 + cols), np.arange(int(geom.ns[2])),
                              indexing="ij")
     s = np.stack([sx, sy, sz], axis=-1).reshape(-1, 3).astype(np.float64)
     q = s @ geom.virt_affine[:, :3].T + geom.virt_affine[:, 3]
-    inside = ((q >= np.asarray(lo) - geom.margin) & (q <= np.asarray(hi) - 1 + geom.margin)).all(axis=1)
+    inside = ((q >= np.asarray(lo) - geom.own_margin) & (q <= np.asarray(hi) - 1 + geom.own_margin)).all(axis=1)
     p = (s - geom.o_s) @ geom.inv_affine[:, :3].T + geom.inv_affine[:, 3] - np.asarray(start, np.float64)
     n = np.array(shape_zyx[::-1])
     nb = np.array(tree.flag.shape[::-1])
@@ -54,7 +54,7 @@ def _kernel_equals_twin(geom, lo, hi, tree, window):
     from renderer._kernels import tiles, tiles_ref
 
     args = (geom.inv_affine, geom.virt_affine, geom.o_s.astype(float), np.zeros(3), np.asarray(lo, float),
-            np.asarray(hi, float), float(geom.margin))
+            np.asarray(hi, float), float(geom.own_margin))
     a, b = tiles.frame(*args), tiles_ref.frame(*args)
     for x, y in zip(a, b):
         assert np.allclose(x, y, rtol=0, atol=1e-9 * (1 + np.abs(y).max()))

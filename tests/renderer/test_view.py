@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from renderer.view import (
-    PERM_DISPLACEMENT_BOUND, View, axis_shear, data_to_screen, displacement_bound, make_geometry, permute, reduce_angle,
+    PERM_DISPLACEMENT_BOUND, View, axis_shear, data_to_screen, displacement_bound, make_geometry, owner_bound, permute,
+    reduce_angle,
     rotation_matrix, screen_to_data, unpermute,
 )
 from tests.conftest import SHAPES, SPECIAL_ANGLES, angle_triples
@@ -33,8 +34,14 @@ def check_bijection(shape, angles):
     # never farther from the exact rotation than the a-priori bound
     disp = np.linalg.norm(s - data_to_screen(g, q.astype(float)), axis=1)
     assert disp.max() <= PERM_DISPLACEMENT_BOUND, (angles, disp.max())
-    # and within this view's own (tighter) bound, which the kernel clips rays with
+    # and within this view's own (tighter) bound
     assert disp.max() <= displacement_bound(g.view.shears()) + 1e-9, (angles, disp.max())
+    # each voxel's owner within owner_bound of the screen voxel's exact virtual point, in
+    # every coordinate: the kernel clips rays to the owned box grown by it
+    virt = s @ g.virt_affine[:, :3].T + g.virt_affine[:, 3]
+    off = np.abs(q - virt).max()
+    assert off <= owner_bound(g.view) + 1e-9, (angles, off, owner_bound(g.view))
+    assert g.own_margin >= owner_bound(g.view)
     return disp.max()
 
 
