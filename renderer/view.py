@@ -117,16 +117,21 @@ def owner_bound(view: "View") -> float:
     q - virt(s) = -sum_i M_i e_i with M_i = (R_i .. R_1)^-1 = R_1^T .. R_i^T.  The bound is
     the largest over the virtual axes k of sum_i |M_i[k, u]| |e_i|_u + |M_i[k, v]| |e_i|_v.
     Exact factors (0, +-1) round nothing."""
-    m = np.eye(3)
-    total = np.zeros(3)
-    for s, r in zip(view.shears(), axis_matrices(view.rx, view.ry, view.rz)):
-        m = m @ r.T
+    m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]  # M_i, in plain floats (per frame)
+    total = [0.0, 0.0, 0.0]
+    deg = {"x": view.rx, "y": view.ry, "z": view.rz}
+    for s in view.shears():
+        u, v = s.u, s.v
+        c, sn = _exact_cos_sin(reduce_angle(deg[s.axis]))  # R_i as rotation_matrix builds it
+        for row in m:  # M_i = M_(i-1) R_i^T
+            row[u], row[v] = row[u] * c - row[v] * sn, row[u] * sn + row[v] * c
         if s.a in (0.0, 1.0, -1.0) and s.b in (0.0, 1.0, -1.0):
             continue
         eu = 0.5 * (abs(1.0 + s.a * s.b) + abs(s.a) + 1.0)
         ev = 0.5 * (abs(s.b) + 1.0)
-        total += np.abs(m[:, s.u]) * eu + np.abs(m[:, s.v]) * ev
-    return float(total.max())
+        for k in range(3):
+            total[k] += abs(m[k][u]) * eu + abs(m[k][v]) * ev
+    return max(total)
 
 
 def norm2x2(p: float, q: float, r: float, s: float) -> float:
@@ -174,13 +179,6 @@ def rotation_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
 
     Multiples of 90 degrees give exact 0/+-1 entries.
     """
-    mx, my, mz = axis_matrices(rx, ry, rz)
-    return mz @ my @ mx
-
-
-def axis_matrices(rx: float, ry: float, rz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The three axis rotations (Rx, Ry, Rz) of :func:`rotation_matrix`, in the order
-    they are applied (:data:`AXIS_PLANES`)."""
     mats = []
     for name, u, v in AXIS_PLANES:
         deg = {"x": rx, "y": ry, "z": rz}[name]
@@ -189,7 +187,8 @@ def axis_matrices(rx: float, ry: float, rz: float) -> tuple[np.ndarray, np.ndarr
         m = np.eye(3)
         m[u, u], m[u, v], m[v, u], m[v, v] = c, -s, s, c
         mats.append(m)
-    return mats[0], mats[1], mats[2]
+    mx, my, mz = mats
+    return mz @ my @ mx
 
 
 def _exact_cos_sin(t: float) -> tuple[float, float]:
