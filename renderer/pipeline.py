@@ -31,6 +31,7 @@ import numpy as np
 
 from . import classify as classify_stage
 from . import composite, normals as normals_stage, octree as octree_stage, shade as shade_stage
+from ._kernels import readonly
 from ._kernels.raycast import MODE_OVER_POST, MODE_OVER_PRE
 from ._kernels.sampling_ref import shaded_rows
 from .gradient import gradient
@@ -154,7 +155,13 @@ def _cached(volume: Volume, key, build, shared=None):
         return hit, "cached"
     store = volume.shared if shared is not None else None
     if store is None:
-        return volume.cache.put(key, build()), "ran"
+        value = build()
+        if shared is not None:
+            # read-only, as a shared block comes back: the kernels that read it then see one
+            # numba type in every process, and a render server's first frames compile nothing
+            # that its warm-up (private volumes) did not
+            value = shared[1](readonly(shared[0](value)))
+        return volume.cache.put(key, value), "ran"
     array_of, wrap = shared
     a = store.get(key)
     if a is not None:

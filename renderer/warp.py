@@ -29,8 +29,11 @@ FILTERS = {"zoh": FILTER_ZOH, "trilinear": FILTER_TRILINEAR}
 #: at about the same cost per frame: docs/performance.md, ninth round).
 TILE_SHIFT = 2
 _NO_TILES = np.zeros((0, 0), np.int32)
-_NO_CODES = np.zeros((1, 1, 1), np.uint16)
-_NO_PACKED = np.zeros((1, 1, 1), np.uint32)
+# The quantised gradients go to the kernel read-only, as the volume does (``readonly``): a
+# render server's come from shared memory, read-only, and a writable private array would be
+# another numba type, compiled again at the first shaded frame after the warm-up.
+_NO_CODES = readonly(np.zeros((1, 1, 1), np.uint16))
+_NO_PACKED = readonly(np.zeros((1, 1, 1), np.uint32))
 _NO_SCALES = np.zeros(0, np.float64)
 
 
@@ -138,9 +141,9 @@ def warp_composite(
     codes, gpack, gscale = _NO_CODES, _NO_PACKED, _NO_SCALES
     if isinstance(quant, normals_stage.Packed):
         if shading and mode == raycast.MODE_OVER_POST:
-            gpack, gscale = quant.codes, quant.scales()
+            gpack, gscale = readonly(quant.codes), quant.scales()
     elif quant is not None:
-        codes = quant.codes
+        codes = readonly(quant.codes)
     if lut is None:
         lut = np.zeros((2, 4), dtype=np.float32)
     # The kernel reads its small tables as float64 (no conversion per corner; the float32

@@ -1,0 +1,66 @@
+"""A volume whose derived arrays come from shared memory (read-only, as a render server's
+workers map them) renders through the same compiled kernels as a private one: its first
+frames compile nothing that a warm-up on a private volume did not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numba.core.registry import CPUDispatcher
+
+from renderer import RenderParams, render
+from renderer.phantoms import sphere
+from renderer.volume import Volume
+
+
+class _ReadOnlyStore:
+    """The ``Volume.shared`` protocol in memory: ``put`` keeps a read-only copy, as
+    server.derived.DerivedBlocks hands back its mapping."""
+
+    def __init__(self):
+        self.blocks = {}
+
+    def get(self, key):
+        return self.blocks.get(key)
+
+    def put(self, key, array):
+        a = np.array(array)
+        a.flags.writeable = False
+        self.blocks[key] = a
+        return a
+
+
+def _dispatchers():
+    """Every numba dispatcher of the kernel package, with its compiled signatures."""
+    import renderer._kernels as pkg
+    from renderer._kernels import variants
+
+    found = {}
+    for name in ("raycast", "normals", "octree", "pps", "tiles", "finish", "shading"):
+        mod = __import__(f"renderer._kernels.{name}", fromlist=["x"])
+        for obj in vars(mod).values():
+            if isinstance(obj, CPUDispatcher):
+                found[obj.__qualname__ + "@" + name] = obj
+    for k in (variants.warp_project, *variants.PATHS.values()):
+        found[k.__name__ + "@variants"] = k
+    assert pkg and found
+    return found
+
+
+@pytest.mark.parametrize("kw", [dict(shading=True), dict(shading=True, classification="post"),
+                                dict(shading=True, normals="exact"),
+                                dict(shading=True, classification="post", normals="exact")],
+                         ids=["pre", "post", "pre-exact", "post-exact"])
+def test_shared_derived_arrays_compile_nothing_new(kw):
+    a = (sphere(24)[0] * 200.0).astype(np.uint8)
+    a.flags.writeable = False
+    params = RenderParams(rx=20.0, ry=30.0, **kw)
+    private = render(Volume(a), params)  # as the warm-up renders
+    before = {k: len(d.signatures) for k, d in _dispatchers().items()}
+    shared_vol = Volume(a)
+    shared_vol.shared = _ReadOnlyStore()
+    shared = render(shared_vol, params)
+    assert shared_vol.shared.blocks, "the shaded frame put its derived arrays into the store"
+    after = {k: len(d.signatures) for k, d in _dispatchers().items()}
+    assert after == before
+    assert np.array_equal(shared.image, private.image)
