@@ -153,20 +153,20 @@ def _cached(volume: Volume, key, build, shared=None):
     hit = volume.cache.get(key)
     if hit is not None:
         return hit, "cached"
-    store = volume.shared if shared is not None else None
-    if store is None:
-        value = build()
-        if shared is not None:
-            # read-only, as a shared block comes back: the kernels that read it then see one
-            # numba type in every process, and a render server's first frames compile nothing
-            # that its warm-up (private volumes) did not
-            value = shared[1](readonly(shared[0](value)))
-        return volume.cache.put(key, value), "ran"
+    if shared is None:
+        return volume.cache.put(key, build()), "ran"
     array_of, wrap = shared
-    a = store.get(key)
+    store = volume.shared
+    a = None if store is None else store.get(key)
     if a is not None:
         return volume.cache.put(key, wrap(a)), "cached"
-    return volume.cache.put(key, wrap(store.put(key, array_of(build())))), "ran"
+    a = array_of(build())
+    if store is not None:
+        a = store.put(key, a)  # the shared copy, or ``a`` itself where none can be written
+    # read-only whichever it is, as a shared block comes back: the kernels that read it see
+    # one numba type in every process, so a render server's first frames compile nothing that
+    # its warm-up (private volumes) did not
+    return volume.cache.put(key, wrap(readonly(a))), "ran"
 
 
 def _leaf_stats(sc: _Scope, data: np.ndarray):

@@ -30,6 +30,15 @@ class _ReadOnlyStore:
         return a
 
 
+class _FullStore(_ReadOnlyStore):
+    """A store that cannot write (``/dev/shm`` full): ``put`` hands the caller's own array back,
+    as server.derived.DerivedBlocks does then."""
+
+    def put(self, key, array):
+        self.blocks[key] = None
+        return array
+
+
 def _dispatchers():
     """Every numba dispatcher of the kernel package, with its compiled signatures."""
     import renderer._kernels as pkg
@@ -47,18 +56,19 @@ def _dispatchers():
     return found
 
 
+@pytest.mark.parametrize("store", [_ReadOnlyStore, _FullStore], ids=["shared", "full"])
 @pytest.mark.parametrize("kw", [dict(shading=True), dict(shading=True, classification="post"),
                                 dict(shading=True, normals="exact"),
                                 dict(shading=True, classification="post", normals="exact")],
                          ids=["pre", "post", "pre-exact", "post-exact"])
-def test_shared_derived_arrays_compile_nothing_new(kw):
+def test_shared_derived_arrays_compile_nothing_new(kw, store):
     a = (sphere(24)[0] * 200.0).astype(np.uint8)
     a.flags.writeable = False
     params = RenderParams(rx=20.0, ry=30.0, **kw)
     private = render(Volume(a), params)  # as the warm-up renders
     before = {k: len(d.signatures) for k, d in _dispatchers().items()}
     shared_vol = Volume(a)
-    shared_vol.shared = _ReadOnlyStore()
+    shared_vol.shared = store()
     shared = render(shared_vol, params)
     assert shared_vol.shared.blocks, "the shaded frame put its derived arrays into the store"
     after = {k: len(d.signatures) for k, d in _dispatchers().items()}
