@@ -89,19 +89,24 @@ def reduce_angle(deg: float) -> float:
     return r + 0.0  # turn -0.0 into 0.0
 
 
+def _rounds(s: "AxisShear") -> bool:
+    """Whether an axis rotation's shears round at all: exact factors (0, +-1) round nothing."""
+    return not (s.a in (0.0, 1.0, -1.0) and s.b in (0.0, 1.0, -1.0))
+
+
 def displacement_bound(shears) -> float:
     """A-priori bound (voxels, L2) on |Perm(q) - exact(q)| for these shear factors: per
     rounded axis rotation (|S3 S2| + |S3| + 1) / 2; exact factors (0, +-1) round nothing."""
     total = 0.0
     for s in shears:
-        if s.a in (0.0, 1.0, -1.0) and s.b in (0.0, 1.0, -1.0):
+        if not _rounds(s):
             continue
         # S3 = [[1, a], [0, 1]], S2 = [[1, 0], [b, 1]], S3 S2 = [[1 + a b, a], [b, 1]]
         total += 0.5 * (norm2x2(1.0 + s.a * s.b, s.a, s.b, 1.0) + norm2x2(1.0, s.a, 0.0, 1.0) + 1.0)
     return total
 
 
-def owner_bound(view: "View") -> float:
+def owner_bound(view: "View", shears=None) -> float:
     """A-priori bound (voxels, in each virtual coordinate) on how far the owner
     ``q = Perm^-1(s)`` of a screen voxel lies from its exact virtual point ``virt(s)``: the
     warp kernel clips each ray to the owned box grown by it, and tests ownership only within
@@ -116,16 +121,16 @@ def owner_bound(view: "View") -> float:
     rotation), so Perm(q) = R (q - o) + o_s + sum_i R_3..R_(i+1) e_i, and
     q - virt(s) = -sum_i M_i e_i with M_i = (R_i .. R_1)^-1 = R_1^T .. R_i^T.  The bound is
     the largest over the virtual axes k of sum_i |M_i[k, u]| |e_i|_u + |M_i[k, v]| |e_i|_v.
-    Exact factors (0, +-1) round nothing."""
+    Exact factors (0, +-1) round nothing.  ``shears``: ``view.shears()``, if the caller has it."""
     m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]  # M_i, in plain floats (per frame)
     total = [0.0, 0.0, 0.0]
     deg = {"x": view.rx, "y": view.ry, "z": view.rz}
-    for s in view.shears():
+    for s in view.shears() if shears is None else shears:
         u, v = s.u, s.v
         c, sn = _exact_cos_sin(reduce_angle(deg[s.axis]))  # R_i as rotation_matrix builds it
         for row in m:  # M_i = M_(i-1) R_i^T
             row[u], row[v] = row[u] * c - row[v] * sn, row[u] * sn + row[v] * c
-        if s.a in (0.0, 1.0, -1.0) and s.b in (0.0, 1.0, -1.0):
+        if not _rounds(s):
             continue
         eu = 0.5 * (abs(1.0 + s.a * s.b) + abs(s.a) + 1.0)
         ev = 0.5 * (abs(s.b) + 1.0)
@@ -247,9 +252,9 @@ class Geometry:
         (Relative to o_s the offset is exact wherever the geometry is, so points that lie
         exactly on k + 1/2 stay there and zero-order hold breaks the tie by floor(p + 1/2).)
       margin: this view's bound on the permutation's displacement (+1/4 for c_s), rounded
-        up; rays are clipped to the owned box grown by it.  The screen box grows by it
-        under fit="extent"; fit="sphere" uses the worst case PERM_MARGIN, so its size does
-        not change with the angle.
+        up.  The screen box grows by it under fit="extent" (fit="sphere" uses the worst case
+        PERM_MARGIN, so its size does not change with the angle), and so do the screen
+        window of a box and a brick's data around its owned box.
       own_margin: :func:`owner_bound` of the view plus 1/4 (voxels, float): rays own voxels
         only inside the owned box grown by it, and every voxel at least this far inside it.
     """
@@ -373,7 +378,7 @@ def make_geometry(
         inv_affine=inv_affine,
         virt_affine=virt_affine,
         margin=margin,
-        own_margin=min(float(margin), owner_bound(view) + 0.25),
+        own_margin=min(float(margin), owner_bound(view, shears) + 0.25),
     )
 
 
