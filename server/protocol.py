@@ -23,7 +23,8 @@ the version byte lets a newer web tier and an older render server refuse each ot
 politely (an ERROR reply with ``code="version"``) instead of misreading fields; and the
 limits below bound what one frame may make the receiver allocate.
 
-Conversation (web tier -> render server), one request per connection:
+Conversation (web tier -> render server), one request at a time per connection, which stays
+open for the next one until the client closes it:
   RENDER {volume, params, format, size}       -> IMAGE {stages, render_ms, ...} + image bytes
                                                | BUSY {retry_after, queued}
                                                | ERROR {code, message, [field, allowed]}
@@ -33,7 +34,8 @@ Conversation (web tier -> render server), one request per connection:
       (read the stored upload ``name`` from the data root into shared memory)
   DROP_VOLUME {name}                           -> VOLUME_DROPPED {name} | ERROR
   QUALITY {volume, params}                     -> QUALITY_REPLY {calibration table} | BUSY | ERROR
-The client closing its end while a RENDER is queued means "gone away": the job is dropped.
+The client closing its end (or sending anything) while a RENDER is pending means "gone away":
+the job is dropped if it has not started, and the connection is closed.
 A RENDER header may carry ``quality: {budget_ms}`` (quality=auto, see server/calibrations.py).
 Every ERROR / FAIL carries an :class:`ErrorCode`; build them with :func:`error`.
 
@@ -255,8 +257,16 @@ def recv_message(sock: socket.socket) -> Message | None:
 
 
 def send_message(sock: socket.socket, msg_type: MsgType, header: dict | None = None, payload=b"") -> None:
-    for part in frames(msg_type, header, payload):
-        sock.sendall(part)
+    """The frame in one gathered write where the socket takes it whole (one wake-up of the
+    reader, not one per part), the rest after it."""
+    parts = [memoryview(p).cast("B") for p in frames(msg_type, header, payload)]
+    while parts:
+        sent = sock.sendmsg(parts)
+        while parts and sent >= len(parts[0]):
+            sent -= len(parts[0])
+            parts.pop(0)
+        if sent:
+            parts[0] = parts[0][sent:]
 
 
 # ---- addresses ---------------------------------------------------------------------------
