@@ -12,14 +12,15 @@ Process structure::
       |  is their main loop), each on its own socketpair channel
       `- (multiprocessing's resource tracker: unlinks the shm blocks if the parent is killed)
 
-This module starts and stops the pieces, answers each client connection (one request per
-connection) and reports STATUS.  Every piece gets the one :class:`server.config.Settings`.
+This module starts and stops the pieces, answers each client connection (its requests one
+at a time; the web tier keeps a few open) and reports STATUS.  Every piece gets the one :class:`server.config.Settings`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import logging
 import os
 import signal
@@ -120,57 +121,76 @@ class RenderServer:
     # ---- clients ----------------------------------------------------------------------
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """One client connection: its requests, answered one at a time, until the client
+        closes it, breaks the protocol, or sends nothing for :data:`KEEPALIVE_S` (the web
+        tier keeps its connections open for the next request: web/client.py)."""
+        self.stats["connections"] += 1
         try:
-            try:
-                async with asyncio.timeout(30.0):
-                    m = await read_message(reader)
-            except ProtocolError as e:
-                self.stats["protocol_errors"] += 1
-                await _send(writer, error(e.code, str(e)))
-                return
-            except asyncio.TimeoutError:
-                return
-            if m is None:
-                return
-            if m.type == MsgType.RENDER:
-                await self._render(m, reader, writer)
-            elif m.type == MsgType.QUALITY:
-                await self._render(m, reader, writer, kind="quality")
-            elif m.type == MsgType.STATUS:
-                await write_message(writer, MsgType.STATUS_REPLY, self.status(bool(m.header.get("memory"))))
-            elif m.type == MsgType.VOLUMES:
-                await write_message(writer, MsgType.VOLUMES_REPLY, {"volumes": self.store.describe()})
-            elif m.type == MsgType.ADD_VOLUME:
-                await _send(writer, await self.ingest.add_volume(m.header.get("name")))
-            elif m.type == MsgType.DROP_VOLUME:
-                await _send(writer, self.ingest.drop_volume(m.header.get("name")))
-            else:
-                await _send(writer, error(ErrorCode.PROTOCOL, f"unexpected {m.type.name}"))
+            wait = FIRST_MESSAGE_S
+            while True:
+                try:
+                    async with asyncio.timeout(wait):
+                        m = await read_message(reader)
+                except ProtocolError as e:
+                    self.stats["protocol_errors"] += 1
+                    await _send(writer, error(e.code, str(e)))
+                    return
+                except asyncio.TimeoutError:
+                    return
+                if m is None or not await self._answer(m, reader, writer):
+                    return
+                wait = KEEPALIVE_S
         except (ConnectionError, BrokenPipeError):
             pass
         finally:
             writer.close()
 
-    async def _render(self, m: Message, reader, writer, kind: str = "render") -> None:
-        """RENDER / QUALITY: admit, wait for the answer or the client's EOF, reply."""
+    async def _answer(self, m: Message, reader, writer) -> bool:
+        """Answer one request; False when the connection is done with (its client went
+        away from a pending render)."""
+        if m.type == MsgType.RENDER:
+            return await self._render(m, reader, writer)
+        if m.type == MsgType.QUALITY:
+            return await self._render(m, reader, writer, kind="quality")
+        if m.type == MsgType.STATUS:
+            await write_message(writer, MsgType.STATUS_REPLY, self.status(bool(m.header.get("memory"))))
+        elif m.type == MsgType.VOLUMES:
+            await write_message(writer, MsgType.VOLUMES_REPLY, {"volumes": self.store.describe()})
+        elif m.type == MsgType.ADD_VOLUME:
+            await _send(writer, await self.ingest.add_volume(m.header.get("name")))
+        elif m.type == MsgType.DROP_VOLUME:
+            await _send(writer, self.ingest.drop_volume(m.header.get("name")))
+        else:
+            await _send(writer, error(ErrorCode.PROTOCOL, f"unexpected {m.type.name}"))
+        return True
+
+    async def _render(self, m: Message, reader, writer, kind: str = "render") -> bool:
+        """RENDER / QUALITY: admit, wait for the answer or the client's EOF, reply.  Any
+        byte from the client while its request is pending counts as its going away (a
+        connection carries one request at a time): False then, and the connection closes."""
         req = self.scheduler.admit(m.header, reader, kind)
         if not isinstance(req, Request):
             await _send(writer, req)
-            return
+            return True
         watch = asyncio.ensure_future(reader.read(1))  # b"" = EOF: the client has gone away
         try:
             await asyncio.wait({req.future, watch}, return_when=asyncio.FIRST_COMPLETED)
         finally:
-            if not watch.done():
+            spoke = watch.done()
+            if not spoke:
                 watch.cancel()
         if not req.future.done():
             self.scheduler.withdraw(req)
-            return  # in flight: the worker finishes, the scheduler counts it as abandoned
+            return False  # in flight: the worker finishes, the scheduler counts it as abandoned
         self._answering += 1
         try:
             await _send(writer, self.scheduler.reply(req))
         finally:
             self._answering -= 1
+        if not spoke:  # the cancelled read must let go of the reader before the next request's
+            with contextlib.suppress(asyncio.CancelledError):
+                await watch
+        return not spoke
 
     # ---- status -----------------------------------------------------------------------
 
@@ -252,6 +272,10 @@ class RenderServer:
 
 #: Seconds a stopping render server lets the frames in flight finish (then the workers go).
 SHUTDOWN_GRACE_S = 10.0
+#: Seconds a new connection has to send its first request, and an open one its next
+#: (longer than the web tier keeps an idle connection: web.client.IDLE_S).
+FIRST_MESSAGE_S = 30.0
+KEEPALIVE_S = 120.0
 
 
 async def _send(writer: asyncio.StreamWriter, m: Message) -> None:

@@ -12,7 +12,7 @@
   web/admission.py     the fast 503 + Retry-After once this tier's renders fill the render server
   web/observability.py X-Request-Id, the access log (permweb.access), GET /metrics
 
-The lifespan creates the client; it holds no connection (one per request), so the web
+The lifespan creates the client; it opens connections as requests need them, so the web
 tier starts and answers /health even while the render server is down (503 elsewhere).
 Run with ``permweb web`` / ``permweb serve``, or ``uvicorn --factory web.main:create_app``.
 """
@@ -54,6 +54,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         except RenderServerUnavailable as e:
             log.warning("%s; renders answer 503 until it is up", e)
         yield
+        await client.aclose()
 
     app = FastAPI(
         title="PermWeb",

@@ -78,6 +78,39 @@ def test_tcp_loopback_speaks_the_same_protocol(rs):
     assert m.type == MsgType.IMAGE and m.payload[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_connection_carries_one_request_after_another(rs):
+    """The web tier keeps its connections (web/client.py): renders, errors and STATUS follow
+    each other on one socket, and the render server counts one connection for them."""
+    before = rs.status()["stats"]["connections"]
+    with socket.socket(socket.AF_UNIX) as s:
+        s.settimeout(120)
+        s.connect(rs.socket_path)
+        got = []
+        for mtype, header in [(MsgType.RENDER, {"volume": "ball32", "params": {"mode": "mip"}, "format": "png"}),
+                              (MsgType.RENDER, {"volume": "no_such_volume", "params": {}}),
+                              (MsgType.STATUS, {}),
+                              (MsgType.RENDER, {"volume": "ball32", "params": {"rx": 10.0}, "format": "png"})]:
+            send_message(s, mtype, header)
+            m = recv_message(s)
+            got.append(m.type)
+        assert got == [MsgType.IMAGE, MsgType.ERROR, MsgType.STATUS_REPLY, MsgType.IMAGE]
+        assert m.payload[:8] == b"\x89PNG\r\n\x1a\n"
+    assert rs.status()["stats"]["connections"] == before + 2  # that one, and this STATUS's
+
+
+def test_a_byte_from_the_client_of_a_pending_render_ends_its_connection(rs):
+    """One request at a time per connection: anything sent while a render is pending counts as
+    the client leaving (the request is withdrawn) and the connection is closed."""
+    with socket.socket(socket.AF_UNIX) as s:
+        s.settimeout(120)
+        s.connect(rs.socket_path)
+        send_message(s, MsgType.RENDER, {"volume": "mri_head", "params": SLOW, "format": "png"})
+        s.sendall(b"x")
+        assert recv_message(s) is None  # closed without an answer
+    # the frame was dispatched at once: its worker finishes it and the result is discarded
+    wait_until(lambda: all(w["state"] == "idle" for w in rs.status()["workers"]), timeout=300, what="workers idle")
+
+
 def test_invalid_requests_are_answered_and_serving_goes_on(rs):
     m = rs.render("no_such_volume")
     assert m.type == MsgType.ERROR and m.header["code"] == "unknown_volume" and "ball32" in m.header["allowed"]
