@@ -22,17 +22,24 @@ import imagecodecs
 import numpy as np
 from PIL import Image
 
+from ._kernels import quantise, quantise_ref
+
 FORMATS = ("png", "gif", "npy")
 MAX_SIZE = 2048
 
 
 def to_uint8(rgba: np.ndarray, grey: bool | None = None) -> np.ndarray:
-    """[rows, cols, 4] float in [0, 1] -> uint8 [rows, cols] (grey) or [rows, cols, 3]."""
-    rgb = np.clip(rgba[..., :3], 0.0, 1.0)
+    """[rows, cols, 4] float in [0, 1] -> uint8 [rows, cols] (grey) or [rows, cols, 3]:
+    each channel clipped to [0, 1], times 255, rounded half to even.  A float32 render (what
+    the pipeline returns) goes through the kernel :mod:`renderer._kernels.quantise`, anything
+    else through its numpy twin."""
     if grey is None:
+        rgb = np.clip(rgba[..., :3], 0.0, 1.0)
         grey = bool(np.all(rgb[..., 0] == rgb[..., 1]) and np.all(rgb[..., 1] == rgb[..., 2]))
-    u8 = np.rint(rgb * 255.0).astype(np.uint8)
-    return u8[..., 0] if grey else u8
+    out = np.empty(rgba.shape[:2] + (1 if grey else 3,), dtype=np.uint8)
+    fast = rgba.dtype == np.float32 and rgba.ndim == 3 and rgba.shape[2] >= 3
+    (quantise if fast else quantise_ref).quantise(rgba, out)
+    return out[..., 0] if grey else out
 
 
 def to_pil(rgba: np.ndarray, size: int | None = None, grey: bool | None = None) -> Image.Image:

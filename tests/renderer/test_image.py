@@ -61,3 +61,37 @@ def test_png_of_any_shape_decodes_exactly(shape, grey):
     want = image.to_uint8(rgba, grey)
     got = np.asarray(Image.open(io.BytesIO(image.encode(rgba, "png", None, grey))))
     assert got.shape == want.shape and np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_quantise_kernel_equals_its_numpy_twin(channels):
+    """The kernel and the numpy expression give the same bytes, over the whole float32 range
+    around [0, 1]: the halves between two levels (ties round to even), values just inside and
+    outside the ends, and +-inf."""
+    from renderer._kernels import quantise, quantise_ref
+
+    rng = np.random.default_rng(11)
+    a = rng.uniform(-0.25, 1.25, (61, 47, 4)).astype(np.float32)
+    ties = ((np.arange(256, dtype=np.float32) + np.float32(0.5)) / np.float32(255.0)).astype(np.float32)
+    a[0, :47, 0] = ties[:47]
+    a[1, :, :3] = np.array([np.inf, -np.inf, np.nextafter(np.float32(1), np.float32(2))], np.float32)
+    a[2, :, :3] = np.array([np.nextafter(np.float32(0), np.float32(-1)), np.float32(0), np.float32(1)], np.float32)
+    want = np.empty((61, 47, channels), np.uint8)
+    got = np.empty_like(want)
+    quantise_ref.quantise(a, want)
+    quantise.quantise(a, got)
+    assert np.array_equal(got, want)
+    assert np.array_equal(got[1, 0], [255, 0, 255][:channels]) and np.array_equal(got[2, 0], [0, 0, 255][:channels])
+    nan = a.copy()
+    nan[3, 3, :] = np.nan
+    quantise.quantise(nan, got)
+    assert (got[3, 3] == 0).all()
+
+
+def test_to_uint8_of_other_dtypes_and_layouts(rgba):
+    """A float64 render or a non-contiguous view goes through the same arithmetic."""
+    want = image.to_uint8(rgba, grey=False)
+    assert np.array_equal(image.to_uint8(rgba.astype(np.float64), grey=False), want)
+    wide = np.zeros((rgba.shape[0], rgba.shape[1] * 2, 4), np.float32)
+    wide[:, ::2] = rgba
+    assert np.array_equal(image.to_uint8(wide[:, ::2], grey=False), want)
