@@ -38,22 +38,29 @@ RAMP = [[0, 0, 0, 0, 0], [12.75, 0.05, 0.05, 0.05, 0.0], [255, 1, 1, 1, 0.2]]
 
 
 def overhead(tmp: Path, frames: int) -> None:
-    """wall - X-Render-Ms per request through two HTTP clients, alternated frame by frame
-    on one stack: httpx (the issue's figure) and the standard library's http.client (a
-    leaner client: the difference is the client's own time), each with a kept-alive
-    connection, and the ``GET /health`` floor of both.  The reply headers split the rest:
-    encode (in the worker), the render server (wall inside it besides render and encode),
-    and the web tier + client (wall - X-Server-Ms)."""
+    """wall - X-Render-Ms per request through three HTTP clients, alternated frame by frame
+    on one stack: httpx (the issue's figure), the standard library's http.client (a leaner
+    client: the difference is the client's own time) and curl (a native client, as an
+    operator would time it: ``%{time_total}`` of the second of two requests on one kept-alive
+    connection, when ``curl`` is installed), and the ``GET /health`` floor of the first two.
+    The reply headers split the rest: encode (in the worker), the render server (wall
+    inside it besides render and encode), and the web tier + client (wall - X-Server-Ms)."""
     import http.client
+    import shutil
+    import subprocess
     from urllib.parse import urlencode
 
     import httpx
+
+    curl = shutil.which("curl")
+    fmt = "%{time_total} %header{x-render-ms} %header{x-encode-ms} %header{x-server-ms}\\n"
 
     print("\n## Service overhead: head, shaded, 256^2 PNG, 2 workers")
     with running_stack(tmp / "overhead", ["mri_head"], workers=2) as (rs, web):
         url = f"{web.url}/api/v1/render"
         q = {"volume": "mri_head", "rx": 90, "tf": "mri_head", "shading": "true", "size": 256, "format": "png"}
-        rows = {"httpx": [], "http.client": []}
+        clients = ("httpx", "http.client", "curl") if curl else ("httpx", "http.client")
+        rows = {name: [] for name in clients}
         health = {"httpx": [], "http.client": []}
         conn = http.client.HTTPConnection("127.0.0.1", web.port, timeout=60)
 
@@ -68,7 +75,16 @@ def overhead(tmp: Path, frames: int) -> None:
         with httpx.Client(timeout=60) as c:
             for i in range(frames + 3):
                 q["rz"] = float(i)  # a new view each time: nothing cached but the volume's PPS
-                for name in (("httpx", "http.client") if i % 2 == 0 else ("http.client", "httpx")):
+                for name in (clients if i % 2 == 0 else clients[::-1]):
+                    if name == "curl":  # a warm-up request, then the timed one on the same connection
+                        q2 = {**q, "rz": q["rz"] + 0.5}
+                        out = subprocess.run([curl, "-s", "-o", "/dev/null", "-o", "/dev/null", "-w", fmt,
+                                              f"{url}?{urlencode(q2)}", f"{url}?{urlencode(q)}"],
+                                             capture_output=True, text=True, check=True).stdout.split("\n")[1].split()
+                        if i >= 3:
+                            wall, render, enc, srv = (float(x) for x in out)
+                            rows[name].append((wall * 1e3, render, enc, srv))
+                        continue
                     t0 = time.perf_counter()
                     if name == "httpx":
                         r = c.get(url, params=q)
@@ -92,9 +108,10 @@ def overhead(tmp: Path, frames: int) -> None:
               "| web tier + client ms | **wall - render ms** | GET /health ms |\n|---|---|---|---|---|---|---|---|---|")
         for name, rs_ in rows.items():
             med = lambda f: statistics.median(f(x) for x in rs_)  # noqa: E731
+            floor = f"{statistics.median(health[name]):.2f}" if health.get(name) else "-"
             print(f"| {name} | {len(rs_)} | {med(lambda x: x[0]):.1f} | {med(lambda x: x[1]):.1f} | {med(lambda x: x[2]):.1f} "
                   f"| {med(lambda x: x[3] - x[1] - x[2]):.2f} | {med(lambda x: x[0] - x[3]):.2f} "
-                  f"| **{med(lambda x: x[0] - x[1]):.2f}** | {statistics.median(health[name]):.2f} |")
+                  f"| **{med(lambda x: x[0] - x[1]):.2f}** | {floor} |")
 
 
 def _memory_rows(rs, label: str) -> None:
