@@ -39,10 +39,11 @@ RAMP = [[0, 0, 0, 0, 0], [12.75, 0.05, 0.05, 0.05, 0.0], [255, 1, 1, 1, 0.2]]
 
 def overhead(tmp: Path, frames: int) -> None:
     """wall - X-Render-Ms per request through three HTTP clients, alternated frame by frame
-    on one stack: httpx (the issue's figure), the standard library's http.client (a leaner
-    client: the difference is the client's own time) and curl (a native client, as an
-    operator would time it: ``%{time_total}`` of the second of two requests on one kept-alive
-    connection, when ``curl`` is installed), and the ``GET /health`` floor of the first two.
+    on one stack: httpx (a Python client, the figure the earlier rounds reported), the
+    standard library's http.client (a leaner Python client: the difference is the clients'
+    own time) and curl (a native client, as an operator would time it: ``%{time_total}`` of
+    the second of two requests on one kept-alive connection, when ``curl`` is installed),
+    and the ``GET /health`` floor of the first two.
     The reply headers split the rest: encode (in the worker), the render server (wall
     inside it besides render and encode), and the web tier + client (wall - X-Server-Ms)."""
     import http.client
