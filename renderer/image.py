@@ -30,14 +30,16 @@ MAX_SIZE = 2048
 
 def to_uint8(rgba: np.ndarray, grey: bool | None = None) -> np.ndarray:
     """[rows, cols, 4] float in [0, 1] -> uint8 [rows, cols] (grey) or [rows, cols, 3]:
-    each channel clipped to [0, 1], times 255, rounded half to even.  A float32 render (what
-    the pipeline returns) goes through the kernel :mod:`renderer._kernels.quantise`, anything
-    else through its numpy twin."""
+    each channel clipped to [0, 1], times 255, rounded half to even.  A float32 render as the
+    pipeline returns it (C-contiguous, writable: the one array type the worker's warm-up
+    compiles) goes through the kernel :mod:`renderer._kernels.quantise`; anything else
+    through its numpy twin, which gives the same bytes without compiling another type."""
     if grey is None:
         rgb = np.clip(rgba[..., :3], 0.0, 1.0)
         grey = bool(np.all(rgb[..., 0] == rgb[..., 1]) and np.all(rgb[..., 1] == rgb[..., 2]))
     out = np.empty(rgba.shape[:2] + (1 if grey else 3,), dtype=np.uint8)
-    fast = rgba.dtype == np.float32 and rgba.ndim == 3 and rgba.shape[2] >= 3
+    fast = (rgba.dtype == np.float32 and rgba.ndim == 3 and rgba.shape[2] >= 3
+            and rgba.flags.c_contiguous and rgba.flags.writeable)
     (quantise if fast else quantise_ref).quantise(rgba, out)
     return out[..., 0] if grey else out
 

@@ -89,9 +89,18 @@ def test_quantise_kernel_equals_its_numpy_twin(channels):
 
 
 def test_to_uint8_of_other_dtypes_and_layouts(rgba):
-    """A float64 render or a non-contiguous view goes through the same arithmetic."""
+    """A float64 render, a non-contiguous view or a read-only array goes through the twin
+    (no second numba type to compile in a worker) and gives the same bytes; the kernel
+    compiles one type only."""
+    from renderer._kernels import quantise
+
     want = image.to_uint8(rgba, grey=False)
     assert np.array_equal(image.to_uint8(rgba.astype(np.float64), grey=False), want)
     wide = np.zeros((rgba.shape[0], rgba.shape[1] * 2, 4), np.float32)
     wide[:, ::2] = rgba
     assert np.array_equal(image.to_uint8(wide[:, ::2], grey=False), want)
+    ro = rgba.copy()
+    ro.flags.writeable = False
+    assert np.array_equal(image.to_uint8(ro, grey=False), want)
+    if hasattr(quantise.quantise, "signatures"):  # not under NUMBA_DISABLE_JIT
+        assert len(quantise.quantise.signatures) == 1
