@@ -203,8 +203,11 @@ def _warm_volume(dtype: np.dtype):
 def _variants() -> list[dict]:
     """The parameter sets, beyond the defaults, that reach another compiled specialisation
     of a kernel (numba compiles per argument type, not per value): exact normals put a
-    float32 gradient (post) or a shaded classified volume (pre) into the warp."""
-    return [{}, {"normals": "exact"}]
+    float32 gradient (post) or a shaded classified volume (pre) into the warp; the Sobel
+    gradient is encoded from a float32 gradient array (``normals.encode``) where the default
+    central differences are encoded straight from the data (``normals.gradient_encode``).
+    tests/server/test_warmup.py holds every choice of the form to this list."""
+    return [{}, {"normals": "exact"}, {"gradient": "sobel"}]
 
 
 def warmup_scenes() -> list[dict]:
