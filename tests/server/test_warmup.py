@@ -2,7 +2,8 @@
 and the API can reach, so no request compiles one (seconds) after ``/health/render`` said
 ready: in a fresh interpreter, after the warm-up, one frame per choice of every choice
 parameter and per numeric knob that selects a code path, over the four composite bases,
-adds no signature to any numba dispatcher of the kernel package."""
+adds no signature to any numba dispatcher of the kernel package.  For the dtypes of an MRI
+(uint8), a CT (int16) and a float volume."""
 
 from __future__ import annotations
 
@@ -11,8 +12,11 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 PROBE = textwrap.dedent('''
-    import importlib, json, pkgutil
+    import importlib, json, pkgutil, sys
+    import numpy as np
     from numba.core.registry import CPUDispatcher
     import renderer._kernels as pkg
     from renderer.image import encode
@@ -32,9 +36,14 @@ PROBE = textwrap.dedent('''
                 out[m.name + ".PATHS." + str(k)] = len(obj.signatures)
         return out
 
-    vol = builtin_head()
-    vol.data.flags.writeable = False  # as a worker maps it (shared memory, read-only)
-    warm_up({"mri_head": vol})
+    from renderer.volume import Volume
+    head = builtin_head()
+    dtype = np.dtype(sys.argv[1])
+    data = (head.data.astype(dtype) * (8 if dtype.kind in "iu" and dtype.itemsize > 1 else 1)) if dtype != head.data.dtype else head.data
+    data = np.ascontiguousarray(data)
+    data.flags.writeable = False  # as a worker maps it (shared memory, read-only)
+    vol = Volume(data, head.spacing, name="v", modality="MRI")
+    warm_up({"v": vol})
     before = signatures()
     knobs = [{"ert": 0.95}, {"ert": 1.0}, {"octree_threshold": 10.0}, {"sampling": 0.5}, {"sampling": 2.0},
              {"zoom": 2.0}, {"ks": 0.0}, {"shininess": 1.0}]
@@ -55,8 +64,9 @@ PROBE = textwrap.dedent('''
 ''')
 
 
-def test_no_form_choice_compiles_a_kernel_after_the_warm_up():
-    out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=600)
+@pytest.mark.parametrize("dtype", ["|u1", "<i2", "<f4"])
+def test_no_form_choice_compiles_a_kernel_after_the_warm_up(dtype):
+    out = subprocess.run([sys.executable, "-c", PROBE, dtype], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["frames"] > 100
