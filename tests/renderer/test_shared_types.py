@@ -6,11 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from numba.core.registry import CPUDispatcher
-
 from renderer import RenderParams, render
 from renderer.phantoms import sphere
 from renderer.volume import Volume
+from tests.renderer.kernel_signatures import signature_counts
 
 
 class _ReadOnlyStore:
@@ -39,23 +38,6 @@ class _FullStore(_ReadOnlyStore):
         return array
 
 
-def _dispatchers():
-    """Every numba dispatcher of the kernel package, with its compiled signatures."""
-    import renderer._kernels as pkg
-    from renderer._kernels import variants
-
-    found = {}
-    for name in ("raycast", "normals", "octree", "pps", "tiles", "finish", "shading"):
-        mod = __import__(f"renderer._kernels.{name}", fromlist=["x"])
-        for obj in vars(mod).values():
-            if isinstance(obj, CPUDispatcher):
-                found[obj.__qualname__ + "@" + name] = obj
-    for k in (variants.warp_project, *variants.PATHS.values()):
-        found[k.__name__ + "@variants"] = k
-    assert pkg and found
-    return found
-
-
 @pytest.mark.parametrize("store", [_ReadOnlyStore, _FullStore], ids=["shared", "full"])
 @pytest.mark.parametrize("kw", [dict(shading=True), dict(shading=True, classification="post"),
                                 dict(shading=True, normals="exact"),
@@ -66,11 +48,11 @@ def test_shared_derived_arrays_compile_nothing_new(kw, store):
     a.flags.writeable = False
     params = RenderParams(rx=20.0, ry=30.0, **kw)
     private = render(Volume(a), params)  # as the warm-up renders
-    before = {k: len(d.signatures) for k, d in _dispatchers().items()}
+    before = signature_counts()
     shared_vol = Volume(a)
     shared_vol.shared = store()
     shared = render(shared_vol, params)
     assert shared_vol.shared.blocks, "the shaded frame put its derived arrays into the store"
-    after = {k: len(d.signatures) for k, d in _dispatchers().items()}
+    after = signature_counts()
     assert after == before
     assert np.array_equal(shared.image, private.image)

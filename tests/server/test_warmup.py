@@ -11,36 +11,26 @@ import json
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
+ROOT = Path(__file__).resolve().parents[2]
+
 PROBE = textwrap.dedent('''
-    import importlib, json, pkgutil, sys
+    import json, sys
     import numpy as np
-    from numba.core.registry import CPUDispatcher
-    import renderer._kernels as pkg
     from renderer.image import encode
     from renderer.params import PARAM_CHOICES, RenderParams
     from renderer.pipeline import render
+    from renderer.volume import Volume
     from server.volumes import builtin_head
     from server.worker import warm_up
+    from tests.renderer.kernel_signatures import signature_counts as signatures
 
-    def signatures():
-        out = {}
-        for m in pkgutil.iter_modules(pkg.__path__):
-            mod = importlib.import_module("renderer._kernels." + m.name)
-            for k, obj in vars(mod).items():
-                if isinstance(obj, CPUDispatcher):
-                    out[m.name + "." + k] = len(obj.signatures)
-            for k, obj in getattr(mod, "PATHS", {}).items():
-                out[m.name + ".PATHS." + str(k)] = len(obj.signatures)
-        return out
-
-    from renderer.volume import Volume
     head = builtin_head()
     dtype = np.dtype(sys.argv[1])
-    data = (head.data.astype(dtype) * (8 if dtype.kind in "iu" and dtype.itemsize > 1 else 1)) if dtype != head.data.dtype else head.data
-    data = np.ascontiguousarray(data)
+    data = head.data.astype(dtype) * (8 if dtype == np.int16 else 1)  # a CT's range of values
     data.flags.writeable = False  # as a worker maps it (shared memory, read-only)
     vol = Volume(data, head.spacing, name="v", modality="MRI")
     warm_up({"v": vol})
@@ -66,7 +56,7 @@ PROBE = textwrap.dedent('''
 
 @pytest.mark.parametrize("dtype", ["|u1", "<i2", "<f4"])
 def test_no_form_choice_compiles_a_kernel_after_the_warm_up(dtype):
-    out = subprocess.run([sys.executable, "-c", PROBE, dtype], capture_output=True, text=True, timeout=600)
+    out = subprocess.run([sys.executable, "-c", PROBE, dtype], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["frames"] > 100
