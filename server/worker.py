@@ -212,9 +212,11 @@ def _variants() -> list[dict]:
 
 def warmup_scenes() -> list[dict]:
     """RenderParams keywords of every kernel path the warm-up renders (each in both
-    filters): :data:`WARMUP_PATHS`, the composite ones with each of :func:`_variants`."""
+    filters): :data:`WARMUP_PATHS`, the shaded composite ones with each of :func:`_variants`
+    (normals and gradients are computed for shading only)."""
     return [dict(mode=mode, classification=cls, shading=shading, **extra)
-            for mode, cls, shading in WARMUP_PATHS for extra in (_variants() if mode == "composite" else [{}])]
+            for mode, cls, shading in WARMUP_PATHS
+            for extra in (_variants() if mode == "composite" and shading else [{}])]
 
 
 def warm_up(volumes: dict, bricks: bool = False) -> float:
